@@ -1,0 +1,1 @@
+"""scikit-fem reference solve of sphpetsc scenes."""

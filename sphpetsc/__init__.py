@@ -1,0 +1,1 @@
+"""SPH heat conduction for laser heating, on PETSc."""

@@ -1,0 +1,65 @@
+"""The SPH conduction operator (Cleary & Monaghan form) as rows of a sparse matrix.
+
+Multiplying SPEC section 4 by V_a gives the heat balance of particle a in watts:
+
+    m_a c_a dT_a/dt = sum_b V_a V_b K_ab F_ab (T_a - T_b) + S_a
+                    = (L T)_a + (wall terms) + S_a,
+
+with K_ab = k_a + k_b (arithmetic) or 4 k_a k_b / (k_a + k_b) (harmonic), F_ab < 0.  L is
+symmetric with positive off-diagonal entries -V_a V_b K_ab F_ab and zero row sums over solid
+neighbours; a wall neighbour b (T_b = T_wall fixed) adds V_a V_b K_ab F_ab to the diagonal only,
+and -V_a V_b K_ab F_ab T_wall to the source.  Summed over all particles the pair terms cancel,
+so the plain operator conserves energy exactly except through the walls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .kernels import KERNELS, SUPPORT
+from .neighbours import pair_chunks
+
+
+@dataclass
+class ConductionRows:
+    """This rank's rows of L (CSR, global columns) and the wall coupling per row."""
+    matrix: sp.csr_matrix      # (n_local, n_global)
+    wall_diag: np.ndarray      # (n_local,) sum over wall neighbours of V_a V_b K_ab F_ab (<= 0), W/K
+    pairs: int                 # neighbour pairs seen by this rank's rows
+
+
+def pair_conductivity(ka, kb, mean: str):
+    if mean == "harmonic":
+        return 4.0 * ka * kb / (ka + kb)
+    return ka + kb
+
+
+def assemble_rows(particles, layout, local_ids, *, h, kernel="wendland_c2", mean="arithmetic"):
+    """Rows of L for the owned particles (the first layout.n_local entries of local_ids)."""
+    _, kernel_F = KERNELS[kernel]
+    n_local, n_global = layout.n_local, layout.n_global
+    x = particles.x[local_ids]
+    vol = particles.volume[local_ids]
+    k = particles.k[local_ids]
+    col = layout.row_of[local_ids]                     # -1 for wall particles
+    blocks, wall_diag, n_pairs = [], np.zeros(n_local), 0
+    for start, stop, i, j, r in pair_chunks(x, n_local, SUPPORT * h):
+        w = vol[i] * vol[j] * pair_conductivity(k[i], k[j], mean) * kernel_F(r, h)   # < 0
+        n_pairs += i.size
+        solid = col[j] >= 0
+        n = stop - start
+        i = i - start
+        diag = np.bincount(i, weights=w, minlength=n)
+        wall_diag[start:stop] = np.bincount(i[~solid], weights=w[~solid], minlength=n)
+        rows = np.concatenate([i[solid], np.arange(n)])
+        cols = np.concatenate([col[j[solid]], layout.rstart + start + np.arange(n)])
+        vals = np.concatenate([-w[solid], diag])
+        block = sp.csr_matrix((vals, (rows, cols)), shape=(n, n_global))
+        block.sum_duplicates()
+        block.sort_indices()
+        blocks.append(block)
+    matrix = sp.vstack(blocks, format="csr") if blocks else sp.csr_matrix((0, n_global))
+    return ConductionRows(matrix=matrix, wall_diag=wall_diag, pairs=n_pairs)

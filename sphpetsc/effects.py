@@ -1,0 +1,129 @@
+"""Effects: the scene decides which exist; each builds its piece of the problem, timed.
+
+An effect says whether a scene needs it (``active``) and contributes to the Problem being built
+(``build``): the conduction operator, wall coupling, the beam-entry depth, the source.  The
+solver runs the active ones in this order and the summary lists them with what each cost.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .conduction import assemble_rows
+from .kernels import SUPPORT
+from .laser import Beam, Deposition, absorbed_power_box
+from .partition import local_particles
+
+
+@dataclass
+class Problem:
+    """What the stepper needs, for this rank's rows (arrays in row order)."""
+    scene: object
+    particles: object
+    layout: object
+    local_ids: np.ndarray = None          # owned (row order) then halo particle ids
+    L: object = None                      # scipy CSR rows of L (n_local x N)
+    wall_coupling: np.ndarray = None      # (n_local,) sum over wall neighbours (zero without walls)
+    wall_diag: np.ndarray = None          # the same, set only when Dirichlet walls are active
+    pairs: int = 0
+    depth: np.ndarray = None              # (n_local,) beam-entry depth of owned particles
+    lateral: np.ndarray = None            # (n_local, 2) lateral cell coordinates in the beam frame
+    beam: Beam = None
+    deposition: Deposition = None
+    absorbed_power: object = None         # callable (t0, t1) -> W, independent of the cells
+    effects: list = field(default_factory=list)   # [(name, seconds)]
+
+    @property
+    def owned(self):
+        return self.layout.owned
+
+
+class Effect:
+    name = "effect"
+
+    @staticmethod
+    def active(scene) -> bool:
+        return True
+
+    def build(self, problem: Problem) -> None:
+        raise NotImplementedError
+
+
+class Conduction(Effect):
+    name = "conduction"
+
+    def build(self, p):
+        s = p.scene
+        p.local_ids = local_particles(p.particles, p.layout, SUPPORT * s.h)
+        rows = assemble_rows(p.particles, p.layout, p.local_ids, h=s.h, kernel=s.sph.kernel,
+                             mean=s.sph.conductivity_mean)
+        p.L, p.pairs, p.wall_coupling = rows.matrix, rows.pairs, rows.wall_diag
+
+
+class DirichletWalls(Effect):
+    """Wall particles on the Dirichlet faces couple to the diagonal (built with the conduction
+    rows; this effect keeps the coupling so the solver can audit the heat leaving)."""
+    name = "dirichlet_walls"
+
+    @staticmethod
+    def active(scene):
+        return bool(scene.boundary.dirichlet)
+
+    def build(self, p):
+        p.wall_diag = p.wall_coupling
+
+
+class PlaneDepth(Effect):
+    """The entry surface is the cuboid's flat top: the depth is plain geometry (SPEC 5.5: the
+    surface lies half a cell above the top particle layer, so the top layer is at depth dx/2)."""
+    name = "depth_plane"
+
+    @staticmethod
+    def active(scene):
+        return (scene.has_laser and scene.geometry.shape == "cuboid"
+                and scene.laser.depth in ("auto", "plane"))
+
+    def build(self, p):
+        cell = p.particles.cell[p.owned]
+        p.depth = -cell[:, 2]
+        p.lateral = cell[:, :2].copy()
+
+
+class LaserSource(Effect):
+    name = "laser"
+
+    @staticmethod
+    def active(scene):
+        return scene.has_laser
+
+    def build(self, p):
+        s = p.scene
+        p.beam = Beam.from_scene(s)
+        p.deposition = Deposition(lateral=p.lateral, depth=p.depth, dx=p.particles.dx)
+        if s.geometry.shape == "cuboid":
+            size = s.body_size
+            p.absorbed_power = lambda t0, t1: absorbed_power_box(p.beam, size, t0, t1)
+        names = ["laser_moving" if p.beam.moving else "laser_static"]
+        if p.beam.caustic:
+            names.append("radius_caustic")
+        self.name = "+".join(names)
+
+
+EFFECTS = (Conduction, DirichletWalls, PlaneDepth, LaserSource)
+
+
+def build_problem(scene, particles, layout) -> Problem:
+    problem = Problem(scene=scene, particles=particles, layout=layout)
+    for effect_type in EFFECTS:
+        if effect_type.active(scene):
+            effect = effect_type()
+            t0 = time.perf_counter()
+            effect.build(problem)
+            problem.effects.append((effect.name, time.perf_counter() - t0))
+    if scene.has_laser and problem.depth is None:
+        raise NotImplementedError("this scene needs surface detection for the beam-entry depth "
+                                  "(laser.depth = \"detect\"), which is not implemented yet")
+    return problem

@@ -1,0 +1,130 @@
+"""Particle lattices: the body's cells, jitter, and the wall layers on Dirichlet faces.
+
+Particles sit at the centres of the cubic cells (side dx) that tile the body (SPEC section 4),
+so the body's surface is the outer faces of those cells.  Frame: origin at the top of the body
+on the beam axis at t = 0 (the cuboid's top-face centre, the hemisphere's apex), z up.
+
+Wall particles are the cells of the lattice continued beyond each Dirichlet face, as many layers
+as the kernel support 2h covers; a cell beyond several faces (an edge or corner) is a wall cell
+only if all of those faces are Dirichlet.  Walls are not unknowns: they hold T = T_wall.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kernels import SUPPORT
+from .scene import Scene, SceneError
+
+
+@dataclass(frozen=True)
+class Particles:
+    """All particles, solid first (ids 0..n_solid-1), then walls (ids n_solid..)."""
+    x: np.ndarray          # (n, 3) positions, m
+    cell: np.ndarray       # (n, 3) centres of the undisturbed lattice cells (deposition, output)
+    wall: np.ndarray       # (n,) bool
+    volume: np.ndarray     # (n,) m^3
+    rho: np.ndarray
+    cp: np.ndarray
+    k: np.ndarray
+    dx: float
+
+    @property
+    def n(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def n_solid(self) -> int:
+        return int(np.count_nonzero(~self.wall))
+
+    @property
+    def heat_capacity(self) -> np.ndarray:
+        """m c_p per particle, J/K."""
+        return self.rho * self.volume * self.cp
+
+
+def _cuboid_cells(scene: Scene):
+    """Integer cell indices (i, j, k) of the solid cuboid or base, and the centre function."""
+    nx, ny, nz = scene.lattice_shape
+    dx = scene.dx
+    i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    return np.column_stack([i.ravel(), j.ravel(), k.ravel()])
+
+
+def _centres(ijk, scene: Scene, z_top: float):
+    """Cell centres; k counts layers downwards from z_top (k = 0 is the top layer)."""
+    nx, ny, _ = scene.lattice_shape
+    dx = scene.dx
+    x = -0.5 * nx * dx + (ijk[:, 0] + 0.5) * dx
+    y = -0.5 * ny * dx + (ijk[:, 1] + 0.5) * dx
+    z = z_top - (ijk[:, 2] + 0.5) * dx
+    return np.column_stack([x, y, z])
+
+
+def wall_layers(scene: Scene) -> int:
+    """Layers of wall particles a Dirichlet face needs: the kernel support 2h in cells."""
+    return int(math.ceil(SUPPORT * scene.sph.h_ratio - 1e-9))
+
+
+def _wall_cells(scene: Scene):
+    nx, ny, nz = scene.lattice_shape
+    faces = set(scene.boundary.dirichlet)
+    nl = wall_layers(scene)
+    lo = [(-nl if f"{a}min" in faces else 0) for a in "xy"] + [0]
+    hi = [nx + (nl if "xmax" in faces else 0), ny + (nl if "ymax" in faces else 0),
+          nz + (nl if "zmin" in faces else 0)]
+    # z index k counts downwards, so "zmin" (the bottom) extends k beyond nz; zmax (top) is never
+    # a wall when a laser enters there (checked by the scene), but support it for sourceless scenes.
+    if "zmax" in faces:
+        lo[2] = -nl
+    i, j, k = np.meshgrid(*(np.arange(l, h) for l, h in zip(lo, hi)), indexing="ij")
+    ijk = np.column_stack([i.ravel(), j.ravel(), k.ravel()])
+    inside = ((ijk[:, 0] >= 0) & (ijk[:, 0] < nx) & (ijk[:, 1] >= 0) & (ijk[:, 1] < ny)
+              & (ijk[:, 2] >= 0) & (ijk[:, 2] < nz))
+    return ijk[~inside]
+
+
+def _material(scene: Scene, x):
+    m = scene.material
+    n = x.shape[0]
+    k = np.full(n, m.k)
+    if m.k_contrast > 0:
+        k[x[:, 0] > m.contrast_x] = m.k_contrast
+    return np.full(n, m.rho), np.full(n, m.cp), k
+
+
+def build_particles(scene: Scene) -> Particles:
+    """Deterministic: every rank builds the same lattice (cheap next to the pair search)."""
+    dx = scene.dx
+    if scene.geometry.shape == "cuboid":
+        z_top = 0.0
+        solid = _centres(_cuboid_cells(scene), scene, z_top)
+        walls = _centres(_wall_cells(scene), scene, z_top)
+    else:
+        radius = scene.geometry.radius
+        z_top = -radius                                   # the base's top face
+        base = _centres(_cuboid_cells(scene), scene, z_top)
+        nx, ny, _ = scene.lattice_shape
+        n_up = int(math.ceil(radius / dx)) + 1
+        i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(1, n_up + 1), indexing="ij")
+        dome = _centres(np.column_stack([i.ravel(), j.ravel(), -k.ravel()]), scene, z_top)
+        r2 = dome[:, 0] ** 2 + dome[:, 1] ** 2 + (dome[:, 2] + radius) ** 2
+        dome = dome[r2 <= radius ** 2]
+        solid = np.vstack([base, dome])
+        walls = _centres(_wall_cells(scene), scene, z_top)
+    if solid.shape[0] < 2:
+        raise SceneError("particles.per_side: the body has fewer than two particles")
+    cell = np.vstack([solid, walls])
+    x = cell.copy()
+    if scene.particles.jitter > 0:
+        rng = np.random.default_rng(scene.particles.seed)
+        n_s = solid.shape[0]
+        x[:n_s] += rng.uniform(-1.0, 1.0, (n_s, 3)) * scene.particles.jitter * dx
+    wall = np.zeros(x.shape[0], dtype=bool)
+    wall[solid.shape[0]:] = True
+    rho, cp, k = _material(scene, cell)
+    return Particles(x=x, cell=cell, wall=wall, volume=np.full(x.shape[0], dx ** 3),
+                     rho=rho, cp=cp, k=k, dx=dx)

@@ -1,0 +1,144 @@
+"""The Gaussian Beer-Lambert beam and its energy-conserving deposition (SPEC section 2).
+
+A point sample of Q at a particle centre over-counts the steep exp(-alpha d) profile when
+alpha dx is not small (0.4 to 0.65 here).  Instead each particle receives the integral of Q over
+its cell: along the beam exp(-alpha d_top) - exp(-alpha d_bot) (exact), across it the Gaussian
+integrated over the cell's lateral extent with erf (exact), so on a lattice whose cells tile
+each beam column the deposited power sums, to round-off, to the absorbed power
+eta P * (fraction of the beam inside the footprint) * (1 - exp(-alpha L)).  With the caustic
+radius w(d) the lateral fraction varies with depth, and the depth integral over the cell is
+done by Gauss-Legendre (8 nodes; the integrand is smooth on a cell).
+
+A moving spot (centre x0 + v t along +x) deposits the source averaged over each time step
+(Gauss-Legendre in time on sub-intervals over which the spot moves at most w0/10), so a fast
+spot does not jump from sample to sample and the energy of a step is right whatever dt is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import erf
+
+_DEPTH_NODES, _DEPTH_WEIGHTS = np.polynomial.legendre.leggauss(8)
+_TIME_NODES, _TIME_WEIGHTS = np.polynomial.legendre.leggauss(3)
+
+
+@dataclass(frozen=True)
+class Beam:
+    power: float          # absorbed power eta * P, W
+    w0: float
+    alpha: float
+    caustic: bool
+    rayleigh: float
+    waist_depth: float
+    x0: float
+    y0: float
+    velocity: float
+    direction: tuple
+
+    @classmethod
+    def from_scene(cls, scene):
+        las = scene.laser
+        d = np.asarray(las.direction, dtype=float)
+        return cls(power=las.eta * las.power, w0=las.w0, alpha=las.alpha,
+                   caustic=las.radius == "caustic", rayleigh=las.rayleigh_length,
+                   waist_depth=las.waist_depth, x0=las.x0, y0=las.y0,
+                   velocity=scene.velocity, direction=tuple(d / np.linalg.norm(d)))
+
+    def radius(self, depth):
+        """1/e radius w at a depth below the entry surface."""
+        if not self.caustic:
+            return np.full_like(np.asarray(depth, dtype=float), self.w0)
+        return self.w0 * np.sqrt(1.0 + ((np.asarray(depth) - self.waist_depth) / self.rayleigh) ** 2)
+
+    def centre(self, t):
+        return self.x0 + self.velocity * t, self.y0
+
+    @property
+    def moving(self) -> bool:
+        return self.velocity != 0.0
+
+    def time_nodes(self, t0, t1):
+        """Quadrature nodes and weights (summing to 1) for averaging over [t0, t1]."""
+        if not self.moving or t1 <= t0:
+            return np.array([0.5 * (t0 + t1)]), np.array([1.0])
+        n_sub = max(1, math.ceil(abs(self.velocity) * (t1 - t0) / (0.1 * self.w0)))
+        edges = np.linspace(t0, t1, n_sub + 1)
+        mid, half = 0.5 * (edges[1:] + edges[:-1]), 0.5 * (edges[1:] - edges[:-1])
+        nodes = (mid[:, None] + half[:, None] * _TIME_NODES[None, :]).ravel()
+        weights = (half[:, None] * _TIME_WEIGHTS[None, :]).ravel() / (t1 - t0)
+        return nodes, weights
+
+
+def _fraction(lo, hi, centre, w):
+    """Share of a unit 1-D Gaussian exp(-s^2/w^2)/(sqrt(pi) w) between lo and hi."""
+    return 0.5 * (erf((hi - centre) / w) - erf((lo - centre) / w))
+
+
+@dataclass(frozen=True)
+class Deposition:
+    """What the deposition needs of each receiving particle, computed once (particles are static)."""
+    lateral: np.ndarray   # (n, 2) cell centre in the beam's lateral frame (x, y for a -z beam)
+    depth: np.ndarray     # (n,) depth of the cell centre below the entry surface (NaN: unreached)
+    dx: float
+
+    def power(self, beam: Beam, t0: float, t1: float) -> np.ndarray:
+        """Power [W] each particle receives, averaged over [t0, t1]."""
+        out = np.zeros(self.depth.shape)
+        reach = np.isfinite(self.depth)
+        if not reach.any():
+            return out
+        lat = self.lateral[reach]
+        d = self.depth[reach]
+        half = 0.5 * self.dx
+        top = np.maximum(d - half, 0.0)
+        bot = d + half
+        times, tw = beam.time_nodes(t0, t1)
+        if not beam.caustic:
+            along = np.exp(-beam.alpha * top) - np.exp(-beam.alpha * bot)
+            fy = _fraction(lat[:, 1] - half, lat[:, 1] + half, beam.y0, beam.w0)
+            fx = np.zeros(d.shape)
+            for t, wt in zip(times, tw):
+                cx, _ = beam.centre(t)
+                fx += wt * _fraction(lat[:, 0] - half, lat[:, 0] + half, cx, beam.w0)
+            out[reach] = beam.power * along * fx * fy
+            return out
+        # Caustic: integrate alpha exp(-alpha s) fx(w(s)) fy(w(s)) over the cell's depth range.
+        mid, hw = 0.5 * (top + bot), 0.5 * (bot - top)
+        acc = np.zeros(d.shape)
+        for node, wnode in zip(_DEPTH_NODES, _DEPTH_WEIGHTS):
+            s = mid + hw * node
+            w = beam.radius(s)
+            fy = _fraction(lat[:, 1] - half, lat[:, 1] + half, beam.y0, w)
+            fx = np.zeros(d.shape)
+            for t, wt in zip(times, tw):
+                cx, _ = beam.centre(t)
+                fx += wt * _fraction(lat[:, 0] - half, lat[:, 0] + half, cx, w)
+            acc += wnode * hw * beam.alpha * np.exp(-beam.alpha * s) * fx * fy
+        out[reach] = beam.power * acc
+        return out
+
+
+def absorbed_power_box(beam: Beam, size, t0: float, t1: float, panels: int = 400) -> float:
+    """Power absorbed by a box [-Lx/2, Lx/2] x [-Ly/2, Ly/2] x [-Lz, 0] under a -z beam, averaged
+    over [t0, t1]: eta P * Fx * Fy * (1 - exp(-alpha Lz)), computed independently of the cells."""
+    lx, ly, lz = size
+    times, tw = beam.time_nodes(t0, t1)
+
+    def lateral(w):
+        fy = _fraction(-ly / 2, ly / 2, beam.y0, w)
+        fx = sum(wt * _fraction(-lx / 2, lx / 2, beam.centre(t)[0], w) for t, wt in zip(times, tw))
+        return fx * fy
+
+    if not beam.caustic:
+        return beam.power * lateral(beam.w0) * (-math.expm1(-beam.alpha * lz))
+    edges = np.linspace(0.0, lz, panels + 1)
+    total = 0.0
+    for a, b in zip(edges[:-1], edges[1:]):
+        s = 0.5 * (a + b) + 0.5 * (b - a) * _DEPTH_NODES
+        vals = np.array([lateral(w) for w in beam.radius(s)])
+        total += 0.5 * (b - a) * np.sum(_DEPTH_WEIGHTS * beam.alpha * np.exp(-beam.alpha * s) * vals)
+    return beam.power * total

@@ -1,0 +1,297 @@
+"""One run: scene -> particles -> partition -> effects -> PETSc operator -> TS -> outputs.
+
+Every rank runs this function; MPI appears only through the layout (which rows are whose),
+the PETSc objects, and the gathers to rank 0 for output.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from . import diagnostics, output
+from .effects import build_problem
+from .geometry import build_particles
+from .partition import make_layout
+from .scene import SceneError
+from .stepping import RunFailure, Stepper, is_explicit, stability_bound
+
+
+class Interrupted(RuntimeError):
+    pass
+
+
+@dataclass
+class RunResult:
+    summary: dict
+    out_dir: Path | None
+    exit_code: int
+
+
+def _gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
+    """Gather per-row arrays (owned particles, row order) to rank 0 in particle-id order."""
+    parts = comm.gather((layout.owned, local), root=0)
+    if comm.rank != 0:
+        return None
+    shape = (n_total,) + local.shape[1:]
+    out = np.full(shape, fill, dtype=local.dtype)
+    for ids, vals in parts:
+        out[ids] = vals
+    return out
+
+
+def _petsc_matrix(comm, layout, csr, row_scale=None):
+    csr = csr.copy() if row_scale is not None else csr
+    if row_scale is not None:
+        csr.data *= np.repeat(row_scale, np.diff(csr.indptr))
+    n_local, n_global = layout.n_local, layout.n_global
+    mat = PETSc.Mat().createAIJ(size=((n_local, n_global), (n_local, n_global)),
+                                csr=(csr.indptr.astype(PETSc.IntType), csr.indices.astype(PETSc.IntType),
+                                     csr.data), comm=comm)
+    mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+    return mat
+
+
+class Progress:
+    """A live line on a terminal (rank 0), nothing otherwise (the per-output log line suffices)."""
+
+    def __init__(self, end_time, enabled):
+        self.end_time, self.enabled = end_time, enabled
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+
+    def __call__(self, state):
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self.last < 0.5:
+            return
+        self.last = now
+        frac = state.t / self.end_time
+        eta = (now - self.t0) * (1 - frac) / frac if frac > 0 else float("nan")
+        sys.stderr.write(f"\r  step {state.step:7d}  t = {state.t:.4e} s ({100 * frac:5.1f} %)"
+                         f"  ETA {eta:6.1f} s   ")
+        sys.stderr.flush()
+
+    def done(self):
+        if self.enabled:
+            sys.stderr.write("\r" + " " * 72 + "\r")
+            sys.stderr.flush()
+
+
+def run(scene, *, ts_type: str, out_dir: Path | None, allow_unstable=False, write_fields=True,
+        log=print, comm=MPI.COMM_WORLD) -> RunResult:
+    rank, size = comm.rank, comm.size
+    say = log if rank == 0 else (lambda *a, **k: None)
+    t_start = time.perf_counter()
+    interrupted = {"flag": False}
+
+    def on_term(signum, frame):
+        interrupted["flag"] = True
+    old_handler = signal.signal(signal.SIGTERM, on_term)
+    try:
+        return _run(scene, ts_type, out_dir, allow_unstable, write_fields, say, comm, rank, size,
+                    t_start, interrupted)
+    finally:
+        signal.signal(signal.SIGTERM, old_handler)
+
+
+def _run(scene, ts_type, out_dir, allow_unstable, write_fields, say, comm, rank, size, t_start,
+         interrupted):
+    explicit = is_explicit(ts_type)
+    # --- set-up: particles, partition, pairs, operator --------------------------------------
+    particles = build_particles(scene)
+    layout = make_layout(particles, size, rank)
+    t_setup = time.perf_counter()
+    problem = build_problem(scene, particles, layout)
+    t_pairs = time.perf_counter()
+    owned = layout.owned
+    heat_cap = particles.heat_capacity[owned]
+    mat = _petsc_matrix(comm, layout, problem.L, row_scale=1.0 / heat_cap if explicit else None)
+    problem.L = None                                  # the PETSc matrix is the only copy kept
+    M = mat.createVecLeft()
+    M.setArray(heat_cap)
+    t_assembled = time.perf_counter()
+    bound = stability_bound(mat, M, scaled=explicit)
+    t_bound = time.perf_counter()
+
+    # --- time step ---------------------------------------------------------------------------
+    dt = scene.run.dt
+    if dt == "auto":
+        dt = 0.9 * bound.dt_stable if explicit else 10.0 * bound.dt_stable
+        if scene.has_laser and scene.velocity > 0:
+            dt = min(dt, 0.1 * scene.laser.w0 / scene.velocity)
+    opts = PETSc.Options()
+    if opts.hasName("ts_time_step"):
+        dt = opts.getReal("ts_time_step")
+    if explicit and dt > bound.dt_stable and not allow_unstable:
+        raise SceneError(f"run.dt: {dt:.4g} s exceeds the explicit stability limit dt_stable = "
+                         f"{bound.dt_stable:.4g} s of this operator; use a smaller dt, run.dt = \"auto\", "
+                         "an implicit -ts_type (beuler, bdf, cn), or --allow-unstable")
+
+    # --- source and guards -------------------------------------------------------------------
+    source = None
+    if scene.has_laser:
+        dep, beam = problem.deposition, problem.beam
+
+        def source(t0, t1):
+            return dep.power(beam, t0, t1)
+        source.moving = beam.moving
+    wall_diag = None
+    if problem.wall_diag is not None:
+        wall_diag = M.duplicate()
+        wall_diag.setArray(problem.wall_diag)
+    min_cap = comm.allreduce(float(heat_cap.min()) if heat_cap.size else math.inf, op=MPI.MIN)
+    t_wall = scene.boundary.temperature if scene.boundary.dirichlet else 0.0
+
+    def temperature_bound(state):
+        energy_in = state.deposited_J + max(0.0, -state.boundary_J)
+        return abs(t_wall) + 2.0 * energy_in / min_cap + 1e-12
+
+    rule = {"euler": "left", "beuler": "right"}.get(ts_type, "trapezoid")
+    progress = Progress(scene.end_time, enabled=rank == 0 and sys.stderr.isatty())
+    stepper = Stepper(comm=comm, mat=mat, heat_capacity=M, source=source, wall_diag=wall_diag,
+                      wall_temperature=t_wall, ts_type=ts_type, dt=dt, explicit_scaled=explicit,
+                      temperature_bound=temperature_bound, progress=progress, boundary_rule=rule)
+    poststep = stepper._poststep
+
+    def guarded_poststep(ts):
+        poststep(ts)
+        if interrupted["flag"]:
+            ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
+    stepper.ts.setPostStep(guarded_poststep)
+    actual_ts_type = stepper.ts.getType()
+
+    # --- rank-0 views for output -------------------------------------------------------------
+    n_solid = particles.n_solid
+    depth_all = _gather_rows(comm, layout, problem.depth if problem.depth is not None
+                             else np.full(layout.n_local, np.nan), n_solid, fill=np.nan)
+    use_analytic = diagnostics.analytic_applies(scene)
+    probes = None
+    if rank == 0:
+        x_solid = particles.x[:n_solid]
+        if scene.has_laser:
+            probes = diagnostics.Probes(scene, particles.cell[:n_solid], depth_all, particles.dx)
+            surf = diagnostics.surface_mask(depth_all, particles.dx)
+
+    T = M.duplicate()
+    T.set(0.0)
+    stepper.start(T)
+    history, errors, probe_rows, pvd = [], {}, [], []
+    out_dir = Path(out_dir) if out_dir is not None else None
+    failure = None
+    t_solve0 = time.perf_counter()
+    say(f"[sphpetsc] {scene.name}: {n_solid} particles + {particles.n - n_solid} wall, {size} rank(s), "
+        f"{problem.pairs and comm.allreduce(problem.pairs)} pairs, ts {actual_ts_type}, dt {dt:.3g} s "
+        f"(stable < {bound.dt_stable:.3g} s), to tau {scene.run.end_tau:g}")
+    try:
+        for k, tau in enumerate(scene.output_taus):
+            t_out = scene.time_of_tau(tau)
+            stepper.advance_to(t_out)
+            if interrupted["flag"]:
+                raise Interrupted(f"interrupted (SIGTERM) at step {stepper.state.step}, "
+                                  f"t = {stepper.state.t:.6g} s")
+            T_all = _gather_rows(comm, layout, T.getArray(readonly=True).copy(), n_solid)
+            if rank == 0:
+                line = f"  tau {tau:6.3f}  step {stepper.state.step:7d}  Tmax {T_all.max():.5g} K"
+                if scene.has_laser:
+                    centre = probes.axis(t_out)
+                    history.append((tau, t_out, float(T_all[centre[0]]) if centre.size else float("nan")))
+                    probe_rows += probes.rows(t_out, tau, T_all, x_solid)
+                    if use_analytic:
+                        sel = surf & diagnostics.near_spot(x_solid, scene, t_out)
+                        ref = diagnostics.analytic_field(scene, x_solid[sel], -x_solid[sel, 2], t_out)
+                        errors[f"{tau:g}"] = diagnostics.eq10_error(T_all[sel], ref)
+                        line += f"  eq10 {errors[f'{tau:g}']:.3f} %"
+                if out_dir is not None and write_fields:
+                    name = f"fields_{k:04d}.vtu"
+                    fields = {"T": np.concatenate([T_all, np.full(particles.n - n_solid, t_wall)]),
+                              "wall": particles.wall.astype(np.uint8)}
+                    output.write_vtu(out_dir / name, particles.x, fields)
+                    pvd.append((t_out, name))
+                progress.done()
+                say(line)
+    except RunFailure as exc:
+        failure = exc
+    except Interrupted as exc:
+        failure = exc
+    t_solve = time.perf_counter() - t_solve0
+
+    # --- summary -----------------------------------------------------------------------------
+    st = stepper.state
+    stored = comm.allreduce(float(np.dot(heat_cap, T.getArray(readonly=True))))
+    absorbed = None
+    if scene.has_laser and problem.absorbed_power is not None:
+        absorbed = problem.absorbed_power(0.0, st.t) * st.t if st.t > 0 else 0.0
+    deposited = st.deposited_J
+    imbalance = abs(deposited - stored - st.boundary_J) / deposited if deposited > 0 else 0.0
+    summary = {
+        "case": scene.name,
+        "source": scene.source,
+        "ranks": size,
+        "particles": n_solid,
+        "wall_particles": particles.n - n_solid,
+        "dx": particles.dx,
+        "h": scene.h,
+        "pairs": comm.allreduce(problem.pairs),
+        "steps": st.step,
+        "dt": dt,
+        "dt_stable": bound.dt_stable,
+        "dt_stable_gershgorin": bound.dt_gershgorin,
+        "ts_type": actual_ts_type,
+        "end_time": st.t,
+        "end_tau": scene.tau_of_time(st.t),
+        "effects": [name for name, _ in problem.effects],
+        "effects_s": {name: sec for name, sec in problem.effects},
+        "timings_s": {"setup": t_setup - t_start + (t_pairs - t_setup) + (t_bound - t_assembled),
+                      "assemble": t_assembled - t_setup, "pairs_and_rows": t_pairs - t_setup,
+                      "stability_bound": t_bound - t_assembled, "solve": t_solve,
+                      "total": time.perf_counter() - t_start},
+        "energy": {"deposited_J": deposited, "absorbed_J": absorbed, "stored_J": stored,
+                   "boundary_J": st.boundary_J, "relative_imbalance": imbalance,
+                   "deposited_vs_absorbed": (abs(deposited - absorbed) / absorbed
+                                             if absorbed else None)},
+        "scene": scene.to_dict(),
+    }
+    if use_analytic and rank == 0:
+        summary["error_vs_analytic"] = {"metric": "eq10_surface", "by_tau": errors,
+                                        "max": max(errors.values()) if errors else None}
+    if scene.has_laser and rank == 0:
+        summary["beam_centre_history"] = [{"tau": a, "t": b, "T": c} for a, b, c in history]
+    if failure is not None:
+        summary["failure"] = {"message": str(failure), "step": getattr(failure, "step", st.step),
+                              "time_s": getattr(failure, "time_s", st.t),
+                              "cause": getattr(failure, "cause", "interrupted")}
+
+    # --- files -------------------------------------------------------------------------------
+    T_final = _gather_rows(comm, layout, (stepper.last_good if failure else T).getArray(readonly=True).copy(),
+                           n_solid)
+    q_rows = stepper.S.getArray(readonly=True) / particles.volume[owned]   # W/m^3, last step
+    q_all = _gather_rows(comm, layout, q_rows.copy(), n_solid)
+    if rank == 0 and out_dir is not None:
+        n_wall = particles.n - n_solid
+        arrays = dict(x=particles.x, T=np.concatenate([T_final, np.full(n_wall, t_wall)]),
+                      id=np.arange(particles.n), wall=particles.wall,
+                      depth=np.concatenate([depth_all, np.full(n_wall, np.nan)]),
+                      q=np.concatenate([q_all, np.zeros(n_wall)]))
+        if failure is None:
+            output.write_npz(out_dir / "final.npz", **arrays)
+        else:
+            output.write_npz(out_dir / "last_good.npz", **arrays)
+        if pvd:
+            output.write_pvd(out_dir / "fields.pvd", pvd)
+        if probe_rows:
+            output.write_csv(out_dir / "probes.csv", ["tau", "t_s", "line", "x_m", "y_m", "z_m",
+                                                      "depth_m", "T_K"], probe_rows)
+        output.write_json(out_dir / "summary.json", summary)
+    if failure is not None:
+        say(f"[sphpetsc] run stopped: {failure}")
+    return RunResult(summary=summary, out_dir=out_dir, exit_code=0 if failure is None else 3)

@@ -1,0 +1,170 @@
+"""Free-surface particles, their normals, and the beam-entry depth (SPEC section 5).
+
+Detection follows Marrone et al. (2010), "Fast free-surface detection and level-set function
+definition in SPH solvers", J. Comput. Phys. 229, 3652-3663:
+
+1. renormalisation matrix M_a = sum_b V_b grad_a W_ab (x) (r_b - r_a) = -sum_b V_b F_ab r_ab r_ab^T
+   (symmetric, ~I inside the body); its smallest eigenvalue lambda_a flags particles near the
+   surface: lambda_a <= 0.2 surface for certain, lambda_a < 0.75 candidates, others interior;
+2. normal n_a = -B_a sum_b V_b grad_a W_ab normalised (B_a = M_a^-1), which points outward;
+3. scan region: a candidate is not a surface particle if a neighbour b has
+   (|r_ba| >= sqrt(2) H and |r_b - T~| < H) or (|r_ba| < sqrt(2) H and angle(n_a, r_ba) < pi/4),
+   with T~ = r_a + H n_a and H = 1.33 dx (the cone of the umbrella is not empty).
+
+Wall particles take part as neighbours (a Dirichlet face is not a free surface), but are not
+classified.  Each rank classifies its own particles from its owned + halo set, so the result
+does not depend on the number of ranks.
+
+The beam-entry depth: particles are projected onto the plane orthogonal to the beam; the surface
+particles that face the beam (n . d < 0) and are not shadowed (no solid particle in front of them
+within half a spacing of the beam line through them) are the entry points; each particle's depth
+is its own distance along the beam minus the inverse-distance-weighted distance of the entry
+points within ``idw_radius`` (3 dx) in the plane that lie in front of it, plus dx/2 because the
+body's surface is half a cell beyond the surface particles' centres (SPEC 5.5).  A particle with
+no entry point in reach gets NaN: the beam does not reach it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .kernels import KERNELS
+from .neighbours import pair_chunks
+
+CERTAIN = 0.2
+
+
+@dataclass(frozen=True)
+class SurfaceParameters:
+    threshold: float = 0.75      # lambda below which a particle is a candidate
+    scan_factor: float = 1.33    # H = scan_factor * dx
+    angle: float = np.pi / 4
+    idw_radius: float = 3.0      # in dx, lateral reach of the depth interpolation
+
+
+@dataclass
+class SurfaceRows:
+    """Detection results for the owned particles (the first n_rows of the local set)."""
+    flag: np.ndarray        # (n_rows,) bool
+    normal: np.ndarray      # (n_rows, 3) unit outward normal, zero where not surface
+    lam: np.ndarray         # (n_rows,) smallest eigenvalue of M_a
+
+
+def detect(x_local, vol_local, solid_local, n_rows, *, h, dx, kernel="wendland_c2",
+           params=SurfaceParameters(), support=2.0) -> SurfaceRows:
+    """Marrone detection for rows 0..n_rows-1 of the local set (owned particles first)."""
+    _, kernel_F = KERNELS[kernel]
+    H = params.scan_factor * dx
+    radius = max(support * h, 2.0 * H * (1 + 1e-9))
+    M = np.zeros((n_rows, 3, 3))
+    grad = np.zeros((n_rows, 3))
+    for start, stop, i, j, r in pair_chunks(x_local, n_rows, radius):
+        inside = r < support * h
+        i, j, r = i[inside], j[inside], r[inside]
+        rab = x_local[i] - x_local[j]
+        w = vol_local[j] * kernel_F(r, h)                       # V_b F_ab < 0
+        for p in range(3):
+            grad[:, p] += np.bincount(i, weights=w * rab[:, p], minlength=n_rows)
+            for q in range(p, 3):
+                M[:, p, q] -= np.bincount(i, weights=w * rab[:, p] * rab[:, q], minlength=n_rows)
+    for p in range(3):
+        for q in range(p):
+            M[:, p, q] = M[:, q, p]
+    lam = np.linalg.eigvalsh(M)[:, 0]
+    candidate = lam < params.threshold
+    normal = np.zeros((n_rows, 3))
+    if candidate.any():
+        Mc = M[candidate]
+        ok = np.abs(np.linalg.det(Mc)) > 1e-12
+        nc = np.zeros((Mc.shape[0], 3))
+        nc[ok] = -np.linalg.solve(Mc[ok], grad[candidate][ok][..., None])[..., 0]
+        nc[~ok] = -grad[candidate][~ok]                        # singular M: plain gradient
+        norm = np.linalg.norm(nc, axis=1)
+        nc[norm > 0] /= norm[norm > 0, None]
+        normal[candidate] = nc
+    # Scan region for the uncertain candidates.
+    scan = candidate & (lam > CERTAIN)
+    blocked = np.zeros(n_rows, dtype=bool)
+    if scan.any():
+        rows = np.flatnonzero(scan)
+        tree = cKDTree(x_local)
+        sub = cKDTree(x_local[rows])
+        m = sub.sparse_distance_matrix(tree, 2.0 * H, output_type="ndarray")
+        a = rows[m["i"]]
+        b = m["j"].astype(np.int64)
+        keep = (a != b) & solid_local[b]
+        a, b, dist = a[keep], b[keep], m["v"][keep]
+        rba = x_local[b] - x_local[a]
+        n_a = normal[a]
+        target = x_local[a] + H * n_a
+        far = (dist >= np.sqrt(2) * H) & (np.linalg.norm(x_local[b] - target, axis=1) < H)
+        cosang = np.einsum("ij,ij->i", n_a, rba) / np.maximum(dist, 1e-300)
+        near = (dist < np.sqrt(2) * H) & (cosang > np.cos(params.angle))
+        hit = far | near
+        blocked[np.unique(a[hit])] = True
+    flag = candidate & ~blocked
+    normal[~flag] = 0.0
+    return SurfaceRows(flag=flag, normal=normal, lam=lam)
+
+
+def beam_frame(direction):
+    """Unit beam direction d and two lateral unit vectors e1, e2 (e1 along x where possible)."""
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = ref - d * np.dot(ref, d)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    return d, e1, e2
+
+
+def entry_points(x_surface, normal_surface, x_solid_all, direction, dx):
+    """Surface particles the beam reaches first: facing it and not shadowed."""
+    d, e1, e2 = beam_frame(direction)
+    facing = normal_surface @ d < -1e-8
+    xs = x_surface[facing]
+    if xs.shape[0] == 0:
+        return xs
+    lat_all = np.column_stack([x_solid_all @ e1, x_solid_all @ e2])
+    s_all = x_solid_all @ d
+    lat_s = np.column_stack([xs @ e1, xs @ e2])
+    s_s = xs @ d
+    tree = cKDTree(lat_all)
+    shadowed = np.zeros(xs.shape[0], dtype=bool)
+    for k, nbrs in enumerate(tree.query_ball_point(lat_s, 0.5 * dx * (1 + 1e-9))):
+        nbrs = np.asarray(nbrs, dtype=np.int64)
+        shadowed[k] = np.any(s_all[nbrs] < s_s[k] - 1.5 * dx)
+    return xs[~shadowed]
+
+
+def entry_depth(x, entries, direction, dx, idw_radius=3.0):
+    """Depth below the entry surface along the beam for points x; NaN where unreached."""
+    d, e1, e2 = beam_frame(direction)
+    depth = np.full(x.shape[0], np.nan)
+    if entries.shape[0] == 0 or x.shape[0] == 0:
+        return depth
+    lat_e = np.column_stack([entries @ e1, entries @ e2])
+    s_e = entries @ d
+    lat_x = np.column_stack([x @ e1, x @ e2])
+    s_x = x @ d
+    tree = cKDTree(lat_e)
+    sdm = cKDTree(lat_x).sparse_distance_matrix(tree, idw_radius * dx, output_type="ndarray")
+    i, j, r = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64), sdm["v"]
+    # exact lateral coincidence: sparse_distance_matrix omits zero distances, so add them
+    d0, j0 = tree.query(lat_x, k=1)
+    zero = d0 <= 1e-12 * dx
+    i = np.concatenate([i, np.flatnonzero(zero)])
+    j = np.concatenate([j, j0[zero]])
+    r = np.concatenate([r, np.zeros(np.count_nonzero(zero))])
+    front = s_e[j] <= s_x[i] + 0.5 * dx                    # entry points in front of the particle
+    i, j, r = i[front], j[front], r[front]
+    exact = r <= 1e-9 * dx
+    w = np.where(exact, 1e30, 1.0 / np.maximum(r, 1e-9 * dx))
+    wsum = np.bincount(i, weights=w, minlength=x.shape[0])
+    ssum = np.bincount(i, weights=w * s_e[j], minlength=x.shape[0])
+    reach = wsum > 0
+    depth[reach] = s_x[reach] - ssum[reach] / wsum[reach] + 0.5 * dx
+    return depth

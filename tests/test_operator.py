@@ -1,0 +1,102 @@
+"""The conduction rows: symmetry, conservation, consistency, rank independence."""
+import numpy as np
+import pytest
+from scipy.spatial.distance import cdist
+
+from sphpetsc.conduction import assemble_rows
+from sphpetsc.geometry import build_particles, wall_layers
+from sphpetsc.kernels import wendland_c2, wendland_c2_F
+from sphpetsc.partition import local_particles, make_layout, morton_order
+from sphpetsc.scene import load_scene
+
+
+def _rows(scene, size=1, rank=0):
+    p = build_particles(scene)
+    lay = make_layout(p, size, rank)
+    ids = local_particles(p, lay, 2 * scene.h)
+    return p, lay, assemble_rows(p, lay, ids, h=scene.h)
+
+
+def test_kernel_normalised_and_F_is_derivative():
+    h = 1.0
+    r = np.linspace(0, 2, 200001)
+    integral = np.trapezoid(4 * np.pi * r ** 2 * wendland_c2(r, h), r)
+    assert integral == pytest.approx(1.0, rel=1e-6)
+    rr = np.linspace(0.1, 1.9, 50)
+    dw = (wendland_c2(rr + 1e-6, h) - wendland_c2(rr - 1e-6, h)) / 2e-6
+    assert np.allclose(wendland_c2_F(rr, h) * rr, dw, rtol=1e-6)
+
+
+def test_lattice_counts_and_walls():
+    s = load_scene("static-cuboid", ["particles.per_side=11"])
+    p = build_particles(s)
+    nx, ny, nz = s.lattice_shape
+    assert p.n_solid == nx * ny * nz
+    nl = wall_layers(s)
+    assert nl == 5
+    total = (nx + 2 * nl) * (ny + 2 * nl) * (nz + nl)
+    assert p.n == total
+    # top layer centres at depth dx/2, walls never above the top face
+    assert np.isclose(p.x[:p.n_solid, 2].max(), -s.dx / 2)
+    assert p.x[p.wall, 2].max() < 0
+    n = load_scene("neumann-cuboid", ["particles.per_side=11"])
+    assert build_particles(n).n == build_particles(n).n_solid
+
+
+def test_matrix_symmetric_conservative_and_brute_force():
+    s = load_scene("static-cuboid", ["particles.per_side=7", "sph.h_ratio=1.5"])
+    p, lay, rows = _rows(s)
+    L = rows.matrix.toarray()
+    perm = lay.order
+    # brute force in particle-id order
+    x, vol, k = p.x, p.volume, p.k
+    r = cdist(x[:p.n_solid], x)
+    w = vol[:p.n_solid, None] * vol[None, :] * (k[:p.n_solid, None] + k[None, :]) * wendland_c2_F(r, s.h)
+    np.fill_diagonal(w[:, :p.n_solid], 0.0)
+    ref = np.zeros((p.n_solid, p.n_solid))
+    ref -= w[:, :p.n_solid]
+    ref[np.diag_indices(p.n_solid)] += w.sum(axis=1)
+    Lid = L[np.ix_(np.argsort(perm), np.argsort(perm))]   # rows/cols back to id order
+    assert np.allclose(Lid, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    assert np.allclose(L, L.T, rtol=1e-12, atol=0)
+    off = L - np.diag(np.diag(L))
+    assert off.min() >= 0
+    # row sums: zero without walls, equal to the wall coupling with them
+    assert np.allclose(L.sum(axis=1), rows.wall_diag, atol=1e-12 * np.abs(L).max())
+    assert np.all(rows.wall_diag <= 0) and rows.wall_diag.min() < 0
+
+
+def test_neumann_rows_sum_to_zero():
+    s = load_scene("neumann-cuboid", ["particles.per_side=9"])
+    _, _, rows = _rows(s)
+    assert np.abs(rows.matrix.sum(axis=1)).max() < 1e-12 * abs(rows.matrix.diagonal()).max()
+    assert np.all(rows.wall_diag == 0)
+
+
+def test_interior_laplacian_of_quadratic():
+    # For T = x^2 + y^2 + z^2 the Laplacian is 6 everywhere; deep inside the lattice the SPH sum
+    # (L T)_a / (V_a k) must reproduce it closely.
+    s = load_scene("neumann-cuboid", ["particles.per_side=21", "geometry.size=[1e-4,1e-4,1e-4]",
+                                      "sph.h_ratio=2.0"])
+    p, lay, rows = _rows(s)
+    x = p.x[lay.order]
+    T = (x ** 2).sum(axis=1)
+    lap = rows.matrix @ T / (p.volume[0] * s.material.k)
+    centre = np.argmin(np.linalg.norm(x - x.mean(axis=0), axis=1))
+    assert lap[centre] == pytest.approx(6.0, rel=0.02)
+
+
+def test_rows_split_across_ranks_equal_serial():
+    s = load_scene("static-cuboid", ["particles.per_side=9", "sph.h_ratio=2.0"])
+    _, _, serial = _rows(s)
+    parts = [_rows(s, 3, r)[2].matrix.toarray() for r in range(3)]
+    diff = np.abs(np.vstack(parts) - serial.matrix.toarray()).max()
+    assert diff <= 1e-14 * np.abs(serial.matrix.data).max()
+
+
+def test_morton_order_is_a_permutation_with_locality():
+    x = np.random.default_rng(0).uniform(0, 1, (5000, 3))
+    perm = morton_order(x, 0.05)
+    assert np.array_equal(np.sort(perm), np.arange(5000))
+    steps = np.linalg.norm(np.diff(x[perm], axis=0), axis=1).mean()
+    assert steps < 0.5 * np.linalg.norm(np.diff(x, axis=0), axis=1).mean()
