@@ -24,6 +24,7 @@ class Problem:
     scene: object
     particles: object
     layout: object
+    comm: object = None                   # mpi4py communicator
     local_ids: np.ndarray = None          # owned (row order) then halo particle ids
     L: object = None                      # scipy CSR rows of L (n_local x N)
     wall_coupling: np.ndarray = None      # (n_local,) sum over wall neighbours (zero without walls)
@@ -34,6 +35,9 @@ class Problem:
     beam: Beam = None
     deposition: Deposition = None
     absorbed_power: object = None         # callable (t0, t1) -> W, independent of the cells
+    surface_flag: np.ndarray = None       # (n_local,) Marrone surface particles (detection only)
+    surface_normal: np.ndarray = None     # (n_local, 3)
+    normalise_columns: bool = False       # detected depth: scale each beam column to its absorption
     effects: list = field(default_factory=list)   # [(name, seconds)]
 
     @property
@@ -92,6 +96,42 @@ class PlaneDepth(Effect):
         p.lateral = cell[:, :2].copy()
 
 
+class DetectedDepth(Effect):
+    """Curved or unknown entry surface: Marrone detection on each rank's rows (owned + halo
+    neighbours), the surface particles gathered from all ranks (only those), then the depth of
+    every owned particle along the beam by inverse-distance weighting (surface.py)."""
+    name = "surface_detection+depth_detect"
+
+    @staticmethod
+    def active(scene):
+        return scene.has_laser and (scene.laser.depth == "detect" or
+                                    (scene.laser.depth == "auto" and scene.geometry.shape != "cuboid"))
+
+    def build(self, p):
+        from . import surface
+        s, parts = p.scene, p.particles
+        ids = p.local_ids
+        n_rows = p.layout.n_local
+        rows = surface.detect(parts.x[ids], parts.volume[ids], ~parts.wall[ids], n_rows, h=s.h,
+                              dx=parts.dx, kernel=s.sph.kernel)
+        p.surface_flag, p.surface_normal = rows.flag, rows.normal
+        comm = p.comm
+        mine = p.owned[rows.flag]
+        gathered = comm.allgather((mine, rows.normal[rows.flag]))
+        sid = np.concatenate([g[0] for g in gathered])
+        snormal = np.concatenate([g[1] for g in gathered]) if sid.size else np.zeros((0, 3))
+        order = np.argsort(sid)                      # rank-count independent order
+        sid, snormal = sid[order], snormal[order]
+        n_solid = parts.n_solid
+        entries = surface.entry_points(parts.x[sid], snormal, parts.x[:n_solid],
+                                       s.laser.direction, parts.dx)
+        p.depth = surface.entry_depth(parts.x[p.owned], entries, s.laser.direction, parts.dx)
+        d, e1, e2 = surface.beam_frame(s.laser.direction)
+        cell = parts.cell[p.owned]
+        p.lateral = np.column_stack([cell @ e1, cell @ e2])
+        p.normalise_columns = True
+
+
 class LaserSource(Effect):
     name = "laser"
 
@@ -112,11 +152,11 @@ class LaserSource(Effect):
         self.name = "+".join(names)
 
 
-EFFECTS = (Conduction, DirichletWalls, PlaneDepth, LaserSource)
+EFFECTS = (Conduction, DirichletWalls, PlaneDepth, DetectedDepth, LaserSource)
 
 
-def build_problem(scene, particles, layout) -> Problem:
-    problem = Problem(scene=scene, particles=particles, layout=layout)
+def build_problem(scene, particles, layout, comm) -> Problem:
+    problem = Problem(scene=scene, particles=particles, layout=layout, comm=comm)
     for effect_type in EFFECTS:
         if effect_type.active(scene):
             effect = effect_type()

@@ -111,7 +111,7 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, say, comm, rank,
     particles = build_particles(scene)
     layout = make_layout(particles, size, rank)
     t_setup = time.perf_counter()
-    problem = build_problem(scene, particles, layout)
+    problem = build_problem(scene, particles, layout, comm)
     t_pairs = time.perf_counter()
     owned = layout.owned
     heat_cap = particles.heat_capacity[owned]

@@ -1,0 +1,1 @@
+"""Benchmarks and recorded studies; results go to benchmarks/results/<name>.json and .md."""

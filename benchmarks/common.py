@@ -1,0 +1,49 @@
+"""Shared helpers: run the command line as a user would, record JSON + a Markdown table."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = Path(__file__).resolve().parent / "results"
+MPIEXEC = Path(sys.executable).parent / "mpiexec"
+
+
+def run_case(case, overrides=(), ranks=2, petsc=(), module="sphpetsc", extra=()):
+    """Run one case; returns its summary.json as a dict."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", module, case, "--out", tmp, *extra]
+        if module == "sphpetsc":
+            cmd += ["--no-fields", "--quiet"]
+        for o in overrides:
+            cmd += ["--set", o]
+        cmd += list(petsc)
+        if ranks > 1:
+            cmd = [str(MPIEXEC), "-n", str(ranks), *cmd]
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
+        return json.loads((Path(tmp) / "summary.json").read_text())
+
+
+def machine() -> dict:
+    return {"python": platform.python_version(), "machine": platform.machine(),
+            "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+
+def record(name: str, data: dict, table: str) -> None:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    data = dict(data, machine=machine())
+    for path, text in ((RESULTS / f"{name}.json", json.dumps(data, indent=2) + "\n"),
+                       (RESULTS / f"{name}.md", table)):
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    print(table)

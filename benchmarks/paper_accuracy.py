@@ -1,0 +1,66 @@
+"""The paper's static-cuboid validation (SPEC section 7): eq. 10 surface error against the
+analytic solution at tau = 0.2 ... 4.0 for 31, 41 and 51 particles per side (h_ratio 2.5), and
+the h_ratio sweep at 51 per side.  Plain SPH (surface_treatment = "none"): the reference mode.
+
+    python -m benchmarks.paper_accuracy [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from .common import record, run_case
+
+PAPER_MAX = {31: (17.1, 2.0), 41: (13.7, 1.8), 51: (11.6, 1.4)}
+PAPER_H = {1.5: (6.2, 1.0), 2.75: (12.9, 1.4)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="tau up to 1 and 21/31 per side only")
+    ap.add_argument("--ranks", type=int, default=2)
+    ap.add_argument("--treatment", default="none")
+    args = ap.parse_args(argv)
+    end = "1.0" if args.quick else "4.0"
+    sizes = (21, 31) if args.quick else (31, 41, 51)
+    hs = (1.5, 2.5) if args.quick else (1.5, 2.0, 2.25, 2.5, 2.75)
+    common = [f"run.end_tau={end}", f"sph.surface_treatment='{args.treatment}'"]
+    res = {"resolution": {}, "h_ratio": {}}
+    for n in sizes:
+        s = run_case("static-cuboid", [f"particles.per_side={n}", "sph.h_ratio=2.5", *common], args.ranks)
+        res["resolution"][n] = {"by_tau": s["error_vs_analytic"]["by_tau"], "max": s["error_vs_analytic"]["max"],
+                                "particles": s["particles"], "solve_s": s["timings_s"]["solve"]}
+        print(f"  {n} per side: max {s['error_vs_analytic']['max']:.2f} %", flush=True)
+    nh = sizes[-1]
+    for h in hs:
+        s = run_case("static-cuboid", [f"particles.per_side={nh}", f"sph.h_ratio={h}", *common], args.ranks)
+        res["h_ratio"][h] = {"by_tau": s["error_vs_analytic"]["by_tau"], "max": s["error_vs_analytic"]["max"],
+                             "solve_s": s["timings_s"]["solve"]}
+        print(f"  h_ratio {h}: max {s['error_vs_analytic']['max']:.2f} %", flush=True)
+
+    def argmax(by_tau):
+        k = max(by_tau, key=lambda t: by_tau[t])
+        return by_tau[k], k
+
+    lines = [f"# Static cuboid, eq. 10 surface error (%), surface treatment '{args.treatment}'", "",
+             "Against the analytic semi-infinite-body solution; Dirichlet sides and bottom; paper data.",
+             "", "| per side | particles | max err (tau) | paper max (tau) | err at tau=1 |", "|---|---|---|---|---|"]
+    for n, r in res["resolution"].items():
+        e, t = argmax(r["by_tau"])
+        paper = PAPER_MAX.get(n)
+        ptxt = f"{paper[0]} ({paper[1]})" if paper else "-"
+        lines.append(f"| {n} | {r['particles']} | {e:.2f} ({t}) | {ptxt} | {r['by_tau'].get('1', float('nan')):.2f} |")
+    lines += ["", f"h_ratio sweep at {nh} per side:", "", "| h_ratio | max err (tau) | paper | err at tau=1 |",
+              "|---|---|---|---|"]
+    for h, r in res["h_ratio"].items():
+        e, t = argmax(r["by_tau"])
+        paper = PAPER_H.get(h)
+        ptxt = f"{paper[0]} ({paper[1]})" if paper else "-"
+        lines.append(f"| {h} | {e:.2f} ({t}) | {ptxt} | {r['by_tau'].get('1', float('nan')):.2f} |")
+    lines += ["", "Per-tau values are in the JSON file next to this table.", ""]
+    name = "paper_accuracy" + ("_quick" if args.quick else "") + ("" if args.treatment == "none" else f"_{args.treatment}")
+    record(name, {"end_tau": float(end), "treatment": args.treatment, **res}, "\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
