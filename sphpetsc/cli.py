@@ -106,9 +106,15 @@ def cmd_run(args, petsc_args) -> int:
         _check_out_dir(out_dir)
         from . import solver
         # Validation done: only now create the folder (a bad scene leaves nothing behind).
+        made = None
         if comm.rank == 0:
-            out_dir.mkdir(parents=True, exist_ok=True)
-        comm.Barrier()
+            try:
+                out_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                made = f"--out {str(out_dir)!r}: cannot create the folder ({exc.strerror})"
+        made = comm.bcast(made, root=0)
+        if made:
+            raise SceneError(made)
         log = (lambda *a, **k: None) if ns.quiet else (lambda *a, **k: print(*a, **k, flush=True))
         result = solver.run(scene, ts_type=ts_type, out_dir=out_dir, allow_unstable=ns.allow_unstable,
                             write_fields=not ns.no_fields, log=log, comm=comm)
@@ -118,6 +124,11 @@ def cmd_run(args, petsc_args) -> int:
         return _error(str(exc))
     except NotImplementedError as exc:
         return _error(str(exc))
+    except PETSc.Error as exc:
+        if "out_dir" in locals() and comm.rank == 0:
+            _remove_if_empty(out_dir)
+        lines = [ln.split("] ", 1)[-1].strip() for ln in str(exc).splitlines() if ln.strip()]
+        return _error(f"PETSc: {lines[-1] if lines else exc}")
     if comm.rank == 0 and not ns.quiet:
         print(f"[sphpetsc] outputs in {result.out_dir}/ (summary.json, final.npz, fields.pvd, probes.csv)")
     return result.exit_code

@@ -1,0 +1,36 @@
+"""dt_stable of the assembled operator against an independent scipy eigsh."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+from petsc4py import PETSc
+
+from sphpetsc.conduction import assemble_rows
+from sphpetsc.geometry import build_particles
+from sphpetsc.partition import local_particles, make_layout
+from sphpetsc.scene import load_scene
+from sphpetsc.stepping import stability_bound
+
+
+@pytest.mark.parametrize("n,h", [(9, 1.5), (9, 2.5), (13, 1.5), (13, 2.5)])
+@pytest.mark.parametrize("scaled", [True, False])
+def test_dt_stable_within_10_percent_of_eigsh(n, h, scaled):
+    s = load_scene("static-cuboid", [f"particles.per_side={n}", f"sph.h_ratio={h}"])
+    p = build_particles(s)
+    lay = make_layout(p, 1, 0)
+    L = assemble_rows(p, lay, local_particles(p, lay, 2 * s.h), h=s.h).matrix
+    cap = p.heat_capacity[lay.order]
+    A = sp.diags(1 / cap) @ L if scaled else L
+    A = sp.csr_matrix(A)
+    A.sort_indices()
+    mat = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType),
+                                                    A.indices.astype(PETSc.IntType), A.data))
+    M = mat.createVecLeft()
+    M.setArray(cap)
+    bound = stability_bound(mat, M, scaled=scaled)
+    # independent: the generalised symmetric problem L v = lambda M v
+    lam = sla.eigsh(L, k=1, M=sp.diags(cap), which="LM", return_eigenvectors=False)[0]
+    true_dt = 2 / abs(lam)
+    assert bound.dt_stable <= true_dt * (1 + 1e-9)          # never over-promises
+    assert bound.dt_stable >= 0.9 * true_dt                  # and within 10 %
+    assert bound.dt_gershgorin <= true_dt * (1 + 1e-9)
