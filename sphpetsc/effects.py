@@ -14,7 +14,7 @@ import numpy as np
 
 from .conduction import assemble_rows
 from .kernels import SUPPORT
-from .laser import Beam, Deposition, absorbed_power_box
+from .laser import Beam, Deposition, absorbed_power_box, column_deposition
 from .partition import local_particles
 
 
@@ -38,6 +38,8 @@ class Problem:
     surface_flag: np.ndarray = None       # (n_local,) Marrone surface particles (detection only)
     surface_normal: np.ndarray = None     # (n_local, 3)
     normalise_columns: bool = False       # detected depth: scale each beam column to its absorption
+    lateral_all: np.ndarray = None        # (n_solid, 2) lateral cell coordinates of every particle
+    reached_all: np.ndarray = None        # (n_solid,) the beam reaches the particle
     effects: list = field(default_factory=list)   # [(name, seconds)]
 
     @property
@@ -127,8 +129,13 @@ class DetectedDepth(Effect):
                                        s.laser.direction, parts.dx)
         p.depth = surface.entry_depth(parts.x[p.owned], entries, s.laser.direction, parts.dx)
         d, e1, e2 = surface.beam_frame(s.laser.direction)
-        cell = parts.cell[p.owned]
-        p.lateral = np.column_stack([cell @ e1, cell @ e2])
+        cell = parts.cell[:n_solid]
+        p.lateral_all = np.column_stack([cell @ e1, cell @ e2])
+        p.lateral = p.lateral_all[p.owned]
+        reached = np.zeros(n_solid, dtype=bool)
+        for ids_r, ok in comm.allgather((p.owned, np.isfinite(p.depth))):
+            reached[ids_r] = ok
+        p.reached_all = reached
         p.normalise_columns = True
 
 
@@ -143,7 +150,11 @@ class LaserSource(Effect):
         s = p.scene
         p.beam = Beam.from_scene(s)
         p.deposition = Deposition(lateral=p.lateral, depth=p.depth, dx=p.particles.dx)
-        if s.geometry.shape == "cuboid":
+        if p.normalise_columns:
+            dep = column_deposition(p.deposition, p.lateral_all, p.reached_all, p.comm, p.owned)
+            p.deposition = dep
+            p.absorbed_power = lambda t0, t1: dep.absorbed(p.beam, t0, t1)
+        elif s.geometry.shape == "cuboid":
             size = s.body_size
             p.absorbed_power = lambda t0, t1: absorbed_power_box(p.beam, size, t0, t1)
         names = ["laser_moving" if p.beam.moving else "laser_static"]

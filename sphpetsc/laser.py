@@ -122,6 +122,58 @@ class Deposition:
         return out
 
 
+class ColumnNormalised:
+    """Deposition on a detected (approximate) depth, made energy-exact column by column.
+
+    The IDW depth of SPEC 5.4 is not exactly spaced by dx down a column, so the cell integrals
+    of a column would not telescope.  Each beam column (particles sharing a lateral lattice cell)
+    is scaled so that it receives what an ideal stack of its reached cells, starting at the
+    entry surface, absorbs: the detected depths shape the profile, the column total is exact.
+    Columns span ranks, hence the reductions over ``comm``."""
+
+    def __init__(self, deposition, column, ideal, ideal_column, n_columns, comm):
+        self.deposition, self.column, self.ideal = deposition, column, ideal
+        self.ideal_column, self.n_columns, self.comm = ideal_column, n_columns, comm
+
+    def power(self, beam, t0, t1):
+        from mpi4py import MPI
+        raw = self.deposition.power(beam, t0, t1)
+        reach = self.column >= 0
+        local = np.bincount(self.column[reach], weights=raw[reach], minlength=self.n_columns)
+        total = np.empty_like(local)
+        self.comm.Allreduce(local, total, op=MPI.SUM)
+        target = np.bincount(self.ideal_column, weights=self.ideal.power(beam, t0, t1),
+                             minlength=self.n_columns)
+        scale = np.divide(target, total, out=np.zeros_like(total), where=total > 0)
+        out = np.zeros_like(raw)
+        out[reach] = raw[reach] * scale[self.column[reach]]
+        return out
+
+    def absorbed(self, beam, t0, t1):
+        return float(self.ideal.power(beam, t0, t1).sum())
+
+
+def column_deposition(deposition, lateral_all, reached_all, comm, owned_mask_ids):
+    """Build ColumnNormalised from the lateral cell coordinates of all solid particles (every rank
+    holds them) and which of them the beam reaches (gathered)."""
+    dx = deposition.dx
+    key = np.round(lateral_all / dx).astype(np.int64)
+    uniq, col_all = np.unique(key, axis=0, return_inverse=True)
+    col_all = col_all.ravel()
+    col_all[~reached_all] = -1
+    n_col = uniq.shape[0]
+    count = np.bincount(col_all[reached_all], minlength=n_col)
+    # the ideal stacks: count cells per column below a flat entry at depth 0
+    ideal_col = np.repeat(np.arange(n_col), count)
+    start = np.repeat(np.cumsum(count) - count, count)
+    k = np.arange(ideal_col.size) - start
+    centre = np.zeros((n_col, 2))
+    np.add.at(centre, col_all[reached_all], lateral_all[reached_all])
+    centre /= np.maximum(count, 1)[:, None]
+    ideal = Deposition(lateral=centre[ideal_col], depth=(k + 0.5) * dx, dx=dx)
+    return ColumnNormalised(deposition, col_all[owned_mask_ids], ideal, ideal_col, n_col, comm)
+
+
 def absorbed_power_box(beam: Beam, size, t0: float, t1: float, panels: int = 400) -> float:
     """Power absorbed by a box [-Lx/2, Lx/2] x [-Ly/2, Ly/2] x [-Lz, 0] under a -z beam, averaged
     over [t0, t1]: eta P * Fx * Fy * (1 - exp(-alpha Lz)), computed independently of the cells."""

@@ -276,12 +276,18 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, say, comm, rank,
                            n_solid)
     q_rows = stepper.S.getArray(readonly=True) / particles.volume[owned]   # W/m^3, last step
     q_all = _gather_rows(comm, layout, q_rows.copy(), n_solid)
+    flag_rows = problem.surface_flag if problem.surface_flag is not None else np.zeros(layout.n_local, bool)
+    normal_rows = problem.surface_normal if problem.surface_normal is not None else np.zeros((layout.n_local, 3))
+    flag_all = _gather_rows(comm, layout, flag_rows, n_solid, fill=False)
+    normal_all = _gather_rows(comm, layout, normal_rows, n_solid)
     if rank == 0 and out_dir is not None:
         n_wall = particles.n - n_solid
         arrays = dict(x=particles.x, T=np.concatenate([T_final, np.full(n_wall, t_wall)]),
                       id=np.arange(particles.n), wall=particles.wall,
                       depth=np.concatenate([depth_all, np.full(n_wall, np.nan)]),
-                      q=np.concatenate([q_all, np.zeros(n_wall)]))
+                      q=np.concatenate([q_all, np.zeros(n_wall)]),
+                      surface=np.concatenate([flag_all, np.zeros(n_wall, bool)]),
+                      normal=np.concatenate([normal_all, np.zeros((n_wall, 3))]))
         if failure is None:
             output.write_npz(out_dir / "final.npz", **arrays)
         else:

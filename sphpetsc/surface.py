@@ -136,7 +136,7 @@ def entry_points(x_surface, normal_surface, x_solid_all, direction, dx):
     shadowed = np.zeros(xs.shape[0], dtype=bool)
     for k, nbrs in enumerate(tree.query_ball_point(lat_s, 0.5 * dx * (1 + 1e-9))):
         nbrs = np.asarray(nbrs, dtype=np.int64)
-        shadowed[k] = np.any(s_all[nbrs] < s_s[k] - 1.5 * dx)
+        shadowed[k] = np.any(s_all[nbrs] < s_s[k] - 0.5 * dx)
     return xs[~shadowed]
 
 
@@ -159,12 +159,39 @@ def entry_depth(x, entries, direction, dx, idw_radius=3.0):
     i = np.concatenate([i, np.flatnonzero(zero)])
     j = np.concatenate([j, j0[zero]])
     r = np.concatenate([r, np.zeros(np.count_nonzero(zero))])
-    front = s_e[j] <= s_x[i] + 0.5 * dx                    # entry points in front of the particle
+    # entry points in front of the particle, or behind it by less than the lateral reach (a slope
+    # under 45 degrees); further behind are other surfaces (under an overhang, the far side)
+    front = s_e[j] <= s_x[i] + idw_radius * dx
     i, j, r = i[front], j[front], r[front]
-    exact = r <= 1e-9 * dx
-    w = np.where(exact, 1e30, 1.0 / np.maximum(r, 1e-9 * dx))
-    wsum = np.bincount(i, weights=w, minlength=x.shape[0])
-    ssum = np.bincount(i, weights=w * s_e[j], minlength=x.shape[0])
+    w = 1.0 / np.sqrt(r * r + (0.5 * dx) ** 2)
+    n = x.shape[0]
+    wsum = np.bincount(i, weights=w, minlength=n)
     reach = wsum > 0
-    depth[reach] = s_x[reach] - ssum[reach] / wsum[reach] + 0.5 * dx
+    # Inverse-distance-weighted least squares: fit s = c0 + c1 u + c2 v + c3 u^2 + c4 uv + c5 v^2
+    # (u, v lateral offsets in units of dx) to the entry points around each particle; c0 is the
+    # entry surface on the particle's beam line.  A plain IDW mean (the fit's constant term only)
+    # is biased by the surface's curvature (~ rho^2 / 2R), the quadratic fit is not; where fewer
+    # than 6 points or an ill-conditioned fit, the IDW mean is used.
+    du = (lat_e[j] - lat_x[i]) / dx
+    basis = np.column_stack([np.ones_like(r), du[:, 0], du[:, 1], du[:, 0] ** 2,
+                             du[:, 0] * du[:, 1], du[:, 1] ** 2])
+    G = np.zeros((n, 6, 6))
+    rhs = np.zeros((n, 6))
+    for p_ in range(6):
+        rhs[:, p_] = np.bincount(i, weights=w * basis[:, p_] * s_e[j], minlength=n)
+        for q_ in range(p_, 6):
+            G[:, p_, q_] = np.bincount(i, weights=w * basis[:, p_] * basis[:, q_], minlength=n)
+            G[:, q_, p_] = G[:, p_, q_]
+    count = np.bincount(i, minlength=n)
+    entry = np.full(n, np.nan)
+    entry[reach] = np.bincount(i, weights=w * s_e[j], minlength=n)[reach] / wsum[reach]
+    fit = reach & (count >= 6)
+    if fit.any():
+        Gf = G[fit]
+        cond = np.linalg.cond(Gf)
+        good = cond < 1e8
+        sol = np.linalg.solve(Gf[good], rhs[fit][good][..., None])[..., 0]
+        idx = np.flatnonzero(fit)[good]
+        entry[idx] = sol[:, 0]
+    depth[reach] = s_x[reach] - entry[reach] + 0.5 * dx
     return depth
