@@ -1,0 +1,54 @@
+"""Explicit stability limit, the run-time guard, and SIGTERM: complete files or none."""
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, read_run, run_cli
+
+TINY = ["--set", "particles.per_side=9", "--no-fields", "--quiet"]
+
+
+@pytest.mark.stability
+def test_unstable_dt_refused_then_caught_by_the_guard(tmp_path):
+    run_cli(["static-cuboid", *TINY, "--set", "run.end_tau=0.2", "--out", tmp_path / "a"], check=0)
+    dt_stable = read_run(tmp_path / "a")[0]["dt_stable"]
+    long = ["--set", "run.end_tau=2000", "--set", "run.output_every_tau=2000",
+            "--set", f"run.dt={1.3 * dt_stable!r}"]
+    proc = run_cli(["static-cuboid", *TINY, *long, "--out", tmp_path / "b"])
+    assert proc.returncode == 2 and "dt_stable" in proc.stderr
+    out = tmp_path / "c"
+    proc = run_cli(["static-cuboid", *TINY, *long, "--allow-unstable", "--out", out])
+    assert proc.returncode == 3, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert "bound" in summary["failure"]["cause"] or "non-finite" in summary["failure"]["cause"]
+    assert summary["failure"]["step"] > 0
+    assert (out / "last_good.npz").exists() and not (out / "final.npz").exists()
+    T = np.load(out / "last_good.npz")["T"]
+    assert np.isfinite(T).all()
+
+
+@pytest.mark.stability
+def test_sigterm_leaves_only_complete_files(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "sphpetsc", "static-cuboid", "--set", "particles.per_side=21",
+           "--set", "run.end_tau=40", "--set", "run.output_every_tau=0.2", "--no-fields", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = ""
+    while "tau  0.200" not in line:               # wait until it is stepping
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read()
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 3
+    assert "interrupted" in (stdout + stderr)
+    assert not list(out.glob(".*tmp*"))
+    assert not (out / "final.npz").exists()
+    summary = json.loads((out / "summary.json").read_text())      # complete, parseable
+    assert summary["failure"]["cause"] == "interrupted"
+    assert summary["end_tau"] < 40
