@@ -20,11 +20,13 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="tau up to 1 and 21/31 per side only")
     ap.add_argument("--ranks", type=int, default=2)
     ap.add_argument("--treatment", default="none")
+    ap.add_argument("--laplacian", default="standard")
     args = ap.parse_args(argv)
     end = "1.0" if args.quick else "4.0"
     sizes = (21, 31) if args.quick else (31, 41, 51)
     hs = (1.5, 2.5) if args.quick else (1.5, 2.0, 2.25, 2.5, 2.75)
-    common = [f"run.end_tau={end}", f"sph.surface_treatment='{args.treatment}'"]
+    common = [f"run.end_tau={end}", f"sph.surface_treatment='{args.treatment}'",
+              f"sph.laplacian='{args.laplacian}'"]
     res = {"resolution": {}, "h_ratio": {}}
     for n in sizes:
         s = run_case("static-cuboid", [f"particles.per_side={n}", "sph.h_ratio=2.5", *common], args.ranks)
@@ -42,7 +44,8 @@ def main(argv=None):
         k = max(by_tau, key=lambda t: by_tau[t])
         return by_tau[k], k
 
-    lines = [f"# Static cuboid, eq. 10 surface error (%), surface treatment '{args.treatment}'", "",
+    lines = [f"# Static cuboid, eq. 10 surface error (%), surface treatment '{args.treatment}', "
+             f"laplacian '{args.laplacian}'", "",
              "Against the analytic semi-infinite-body solution; Dirichlet sides and bottom; paper data.",
              "", "| per side | particles | max err (tau) | paper max (tau) | err at tau=1 |", "|---|---|---|---|---|"]
     for n, r in res["resolution"].items():
@@ -58,8 +61,11 @@ def main(argv=None):
         ptxt = f"{paper[0]} ({paper[1]})" if paper else "-"
         lines.append(f"| {h} | {e:.2f} ({t}) | {ptxt} | {r['by_tau'].get('1', float('nan')):.2f} |")
     lines += ["", "Per-tau values are in the JSON file next to this table.", ""]
-    name = "paper_accuracy" + ("_quick" if args.quick else "") + ("" if args.treatment == "none" else f"_{args.treatment}")
-    record(name, {"end_tau": float(end), "treatment": args.treatment, **res}, "\n".join(lines))
+    name = ("paper_accuracy" + ("_quick" if args.quick else "")
+            + ("" if args.treatment == "none" else f"_{args.treatment}")
+            + ("" if args.laplacian == "standard" else f"_{args.laplacian}"))
+    record(name, {"end_tau": float(end), "treatment": args.treatment, "laplacian": args.laplacian, **res},
+           "\n".join(lines))
 
 
 if __name__ == "__main__":

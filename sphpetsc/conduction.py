@@ -10,6 +10,13 @@ symmetric with positive off-diagonal entries -V_a V_b K_ab F_ab and zero row sum
 neighbours; a wall neighbour b (T_b = T_wall fixed) adds V_a V_b K_ab F_ab to the diagonal only,
 and -V_a V_b K_ab F_ab T_wall to the source.  Summed over all particles the pair terms cancel,
 so the plain operator conserves energy exactly except through the walls.
+
+Surface treatment "mirror": ghost particles mirrored across the planar free faces (and across
+pairs and triples of them at edges and corners) carry the temperature of the particle they
+mirror.  A ghost b' of b adds V_a V_b K F(|r_a - r_b'|) to the pair (a, b); since
+|r_a - r_b'| = |r_b - r_a'| the matrix stays symmetric with zero row sums (exactly conservative,
+an M-matrix), and the kernel support of a particle near the face is complete, which makes the
+Laplacian consistent there with zero flux through the face.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .kernels import KERNELS, SUPPORT
+from .kernels import KERNELS, SUPPORT, fourth_order_F
 from .neighbours import pair_chunks
 
 
@@ -37,16 +44,55 @@ def pair_conductivity(ka, kb, mean: str):
     return ka + kb
 
 
-def assemble_rows(particles, layout, local_ids, *, h, kernel="wendland_c2", mean="arithmetic"):
+def mirror_ghosts(x, planes, radius):
+    """Ghost positions and the index of the particle each mirrors.
+
+    ``planes``: [(axis, value, zmax)]: reflect x[axis] -> 2 value - x[axis] for the particles within
+    ``radius`` of the plane (and below zmax, to keep a base face's ghosts off a body above it);
+    combinations of planes on distinct axes make the edge and corner ghosts."""
+    from itertools import combinations
+    pos, src = [], []
+    for m in range(1, 4):
+        for combo in combinations(planes, m):
+            if len({p[0] for p in combo}) < m:
+                continue
+            sel = np.ones(x.shape[0], dtype=bool)
+            for axis, value, zmax in combo:
+                sel &= np.abs(x[:, axis] - value) < radius
+                if zmax is not None:
+                    sel &= x[:, 2] < zmax
+            idx = np.flatnonzero(sel)
+            g = x[idx].copy()
+            for axis, value, _ in combo:
+                g[:, axis] = 2.0 * value - g[:, axis]
+            pos.append(g)
+            src.append(idx)
+    if not pos:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    return np.vstack(pos), np.concatenate(src)
+
+
+def assemble_rows(particles, layout, local_ids, *, h, kernel="wendland_c2", mean="arithmetic",
+                  mirror_planes=(), laplacian="standard"):
     """Rows of L for the owned particles (the first layout.n_local entries of local_ids)."""
     _, kernel_F = KERNELS[kernel]
+    if laplacian == "fourth_order":
+        kernel_F = fourth_order_F(kernel_F, h / particles.dx)
     n_local, n_global = layout.n_local, layout.n_global
     x = particles.x[local_ids]
     vol = particles.volume[local_ids]
     k = particles.k[local_ids]
     col = layout.row_of[local_ids]                     # -1 for wall particles
+    n_loc = x.shape[0]
+    ghosts, ghost_src = mirror_ghosts(x, mirror_planes, SUPPORT * h)
+    points = np.vstack([x, ghosts]) if ghosts.shape[0] else x
     blocks, wall_diag, n_pairs = [], np.zeros(n_local), 0
-    for start, stop, i, j, r in pair_chunks(x, n_local, SUPPORT * h):
+    for start, stop, i, j, r in pair_chunks(points, n_local, SUPPORT * h):
+        if ghosts.shape[0]:
+            is_ghost = j >= n_loc
+            j = np.where(is_ghost, ghost_src[np.maximum(j - n_loc, 0)], j)
+            keep = ~(is_ghost & (j == i))          # a particle's own image carries no flux
+            i, j, r = i[keep], j[keep], r[keep]
         w = vol[i] * vol[j] * pair_conductivity(k[i], k[j], mean) * kernel_F(r, h)   # < 0
         n_pairs += i.size
         solid = col[j] >= 0

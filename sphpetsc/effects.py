@@ -15,6 +15,7 @@ import numpy as np
 from .conduction import assemble_rows
 from .kernels import SUPPORT
 from .laser import Beam, Deposition, absorbed_power_box, column_deposition
+from .geometry import free_planes
 from .partition import local_particles
 
 
@@ -64,8 +65,12 @@ class Conduction(Effect):
     def build(self, p):
         s = p.scene
         p.local_ids = local_particles(p.particles, p.layout, SUPPORT * s.h)
+        planes = free_planes(s) if s.sph.surface_treatment == "mirror" else ()
+        self.name = "conduction" + ("+mirror" if planes else "") + (
+            "+fourth_order" if s.sph.laplacian == "fourth_order" else "")
         rows = assemble_rows(p.particles, p.layout, p.local_ids, h=s.h, kernel=s.sph.kernel,
-                             mean=s.sph.conductivity_mean)
+                             mean=s.sph.conductivity_mean, mirror_planes=planes,
+                             laplacian=s.sph.laplacian)
         p.L, p.pairs, p.wall_coupling = rows.matrix, rows.pairs, rows.wall_diag
 
 
@@ -149,7 +154,13 @@ class LaserSource(Effect):
     def build(self, p):
         s = p.scene
         p.beam = Beam.from_scene(s)
-        p.deposition = Deposition(lateral=p.lateral, depth=p.depth, dx=p.particles.dx)
+        nodes = None
+        if s.laser.deposition == "point":
+            # the distinct lateral cell-centre coordinates of the whole lattice, per axis
+            lat_all = p.lateral_all if p.lateral_all is not None else p.particles.cell[:p.particles.n_solid, :2]
+            dx = p.particles.dx
+            nodes = tuple(np.unique(np.round(lat_all[:, a] / dx, 6)) * dx for a in (0, 1))
+        p.deposition = Deposition(lateral=p.lateral, depth=p.depth, dx=p.particles.dx, nodes=nodes)
         if p.normalise_columns:
             dep = column_deposition(p.deposition, p.lateral_all, p.reached_all, p.comm, p.owned)
             p.deposition = dep

@@ -128,3 +128,20 @@ def build_particles(scene: Scene) -> Particles:
     rho, cp, k = _material(scene, cell)
     return Particles(x=x, cell=cell, wall=wall, volume=np.full(x.shape[0], dx ** 3),
                      rho=rho, cp=cp, k=k, dx=dx)
+
+
+def free_planes(scene):
+    """The planar free faces of the body as (axis, value, zmax) for mirror ghosts: the cuboid's
+    faces that are not Dirichlet; for the hemisphere, its base's sides and bottom (the ghosts
+    restricted to the base, below the dome)."""
+    lx, ly, lz = scene.body_size
+    faces = set(scene.boundary.dirichlet)
+    if scene.geometry.shape == "cuboid":
+        top, zmax = 0.0, None
+    else:
+        top, zmax = -scene.geometry.radius, -scene.geometry.radius
+    planes = {"xmin": (0, -lx / 2, zmax), "xmax": (0, lx / 2, zmax), "ymin": (1, -ly / 2, zmax),
+              "ymax": (1, ly / 2, zmax), "zmin": (2, top - lz, None)}
+    if scene.geometry.shape == "cuboid":
+        planes["zmax"] = (2, 0.0, None)
+    return [plane for face, plane in planes.items() if face not in faces]

@@ -78,12 +78,38 @@ def _fraction(lo, hi, centre, w):
     return 0.5 * (erf((hi - centre) / w) - erf((lo - centre) / w))
 
 
+def _sampled_fraction(u, centre, w, nodes, dx):
+    """The Gaussian sampled at u, normalised so that its samples at the lattice's cell centres
+    ``nodes`` along this axis sum to the exact share of the beam over the lattice's extent.
+
+    The shape is the point value (what an SPH particle represents); the total is exact.  A
+    cell average instead smears the Gaussian's curvature into the particle values (several
+    per cent at 2-3 w0 from the spot at dx = 0.2 w0)."""
+    u = np.asarray(u, dtype=float)
+    w = np.broadcast_to(np.asarray(w, dtype=float), u.shape)
+    lo, hi = nodes.min() - 0.5 * dx, nodes.max() + 0.5 * dx
+    out = np.empty(u.shape)
+    for wv in np.unique(w):
+        sel = w == wv
+        samples = np.exp(-((nodes - centre) / wv) ** 2)
+        norm = _fraction(lo, hi, centre, wv) / samples.sum()
+        out[sel] = np.exp(-((u[sel] - centre) / wv) ** 2) * norm
+    return out
+
+
 @dataclass(frozen=True)
 class Deposition:
     """What the deposition needs of each receiving particle, computed once (particles are static)."""
     lateral: np.ndarray   # (n, 2) cell centre in the beam's lateral frame (x, y for a -z beam)
     depth: np.ndarray     # (n,) depth of the cell centre below the entry surface (NaN: unreached)
     dx: float
+    nodes: tuple = None   # (cell centres along lateral axis 1, along axis 2): point-sample mode
+
+    def _lateral(self, axis, u, centre, w):
+        if self.nodes is None:
+            half = 0.5 * self.dx
+            return _fraction(u - half, u + half, centre, w)
+        return _sampled_fraction(u, centre, w, self.nodes[axis], self.dx)
 
     def power(self, beam: Beam, t0: float, t1: float) -> np.ndarray:
         """Power [W] each particle receives, averaged over [t0, t1]."""
@@ -99,11 +125,11 @@ class Deposition:
         times, tw = beam.time_nodes(t0, t1)
         if not beam.caustic:
             along = np.exp(-beam.alpha * top) - np.exp(-beam.alpha * bot)
-            fy = _fraction(lat[:, 1] - half, lat[:, 1] + half, beam.y0, beam.w0)
+            fy = self._lateral(1, lat[:, 1], beam.y0, beam.w0)
             fx = np.zeros(d.shape)
             for t, wt in zip(times, tw):
                 cx, _ = beam.centre(t)
-                fx += wt * _fraction(lat[:, 0] - half, lat[:, 0] + half, cx, beam.w0)
+                fx += wt * self._lateral(0, lat[:, 0], cx, beam.w0)
             out[reach] = beam.power * along * fx * fy
             return out
         # Caustic: integrate alpha exp(-alpha s) fx(w(s)) fy(w(s)) over the cell's depth range.
@@ -112,11 +138,11 @@ class Deposition:
         for node, wnode in zip(_DEPTH_NODES, _DEPTH_WEIGHTS):
             s = mid + hw * node
             w = beam.radius(s)
-            fy = _fraction(lat[:, 1] - half, lat[:, 1] + half, beam.y0, w)
+            fy = self._lateral(1, lat[:, 1], beam.y0, w)
             fx = np.zeros(d.shape)
             for t, wt in zip(times, tw):
                 cx, _ = beam.centre(t)
-                fx += wt * _fraction(lat[:, 0] - half, lat[:, 0] + half, cx, w)
+                fx += wt * self._lateral(0, lat[:, 0], cx, w)
             acc += wnode * hw * beam.alpha * np.exp(-beam.alpha * s) * fx * fy
         out[reach] = beam.power * acc
         return out
@@ -170,7 +196,7 @@ def column_deposition(deposition, lateral_all, reached_all, comm, owned_mask_ids
     centre = np.zeros((n_col, 2))
     np.add.at(centre, col_all[reached_all], lateral_all[reached_all])
     centre /= np.maximum(count, 1)[:, None]
-    ideal = Deposition(lateral=centre[ideal_col], depth=(k + 0.5) * dx, dx=dx)
+    ideal = Deposition(lateral=centre[ideal_col], depth=(k + 0.5) * dx, dx=dx, nodes=deposition.nodes)
     return ColumnNormalised(deposition, col_all[owned_mask_ids], ideal, ideal_col, n_col, comm)
 
 

@@ -83,7 +83,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "kernel": ("str", "wendland_c2", _choice("wendland_c2")),
         "h_ratio": ("float", 2.5, _range(1.0, 4.0)),
         "conductivity_mean": ("str", "arithmetic", _choice("arithmetic", "harmonic")),
-        "surface_treatment": ("str", "none", _choice("none")),
+        "surface_treatment": ("str", "none", _choice("none", "mirror")),
+        # "fourth_order": cancel the O(h^2) kernel-smoothing error (kernels.fourth_order_F)
+        "laplacian": ("str", "standard", _choice("standard", "fourth_order")),
     },
     "laser": {
         "enabled": ("bool", True, None),
@@ -101,6 +103,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "velocity": ("float", 0.0, NONNEG),               # m/s along +x
         "nu": ("float", 0.0, NONNEG),                     # dimensionless speed v w0 / (4 D)
         "depth": ("str", "auto", _choice("auto", "plane", "detect")),
+        # "point": the Gaussian sampled at the particles, normalised to the exact power (the
+        # shape an SPH particle represents); "cell": integrated over each cell.  Both are exact
+        # in total; in depth both are the cell integral.
+        "deposition": ("str", "point", _choice("point", "cell")),
     },
     "run": {
         "dt": ("float_or_auto", 5.0e-7, POSITIVE),
@@ -205,6 +211,7 @@ class SPH:
     h_ratio: float
     conductivity_mean: str
     surface_treatment: str
+    laplacian: str
 
 
 @dataclass(frozen=True)
@@ -224,6 +231,7 @@ class Laser:
     velocity: float
     nu: float
     depth: str
+    deposition: str
 
     @property
     def rayleigh_length(self) -> float:

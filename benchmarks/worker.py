@@ -1,0 +1,278 @@
+"""A benchmark worker: builds one case with sphpetsc's own pieces (the same calls, in the same
+order, as ``sphpetsc.solver.run``) and then answers timing commands, so that several engines can
+be timed side by side, in turns, on the same matrix and the same steps.
+
+    [mpiexec -n R] python -m benchmarks.worker --set particles.per_side=51 --set sph.h_ratio=1.5
+
+Commands arrive on stdin, one JSON object a line (rank 0 reads and broadcasts); each answer is one
+line ``@@ {json}`` on stdout (rank 0).  Commands ("op"):
+
+* ``setup``: the set-up again from scratch (particles, partition, pairs + rows, assembly,
+  stability bound), timed per phase (max over ranks), then discarded;
+* ``ts`` ``steps``: ``steps`` explicit steps through the real PETSc TS path (``Stepper``: RHS
+  callback MatMult + AXPY of the source, pre/post-step hooks, guards), timed around ``ts.solve``;
+* ``mult`` ``n``: ``n`` bare ``mat.mult`` calls;
+* ``scipy`` ``steps`` (1 rank): the plain scipy loop ``T = T + dt*(A@T + q)`` on the same matrix;
+* ``pysph_init`` / ``pysph`` ``steps`` (1 rank): PySPH on the same particles (benchmarks.pysph_engine);
+* ``compare``: the engines' temperatures against the TS one (each must have taken the same steps);
+* ``mem``: peak and current resident memory per rank;  ``quit``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import petsc4py
+
+petsc4py.init([sys.argv[0], "-options_left", "no"])
+import numpy as np  # noqa: E402
+from mpi4py import MPI  # noqa: E402
+from petsc4py import PETSc  # noqa: E402
+
+from sphpetsc.effects import build_problem  # noqa: E402
+from sphpetsc.geometry import build_particles  # noqa: E402
+from sphpetsc.partition import make_layout  # noqa: E402
+from sphpetsc.scene import load_scene  # noqa: E402
+from sphpetsc.solver import _petsc_matrix  # noqa: E402
+from sphpetsc.stepping import Stepper, stability_bound  # noqa: E402
+
+
+def memory_kib() -> dict:
+    """VmHWM (peak resident) and VmRSS of this process, KiB."""
+    out = {}
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(("VmHWM:", "VmRSS:")):
+                key, val = line.split(":")
+                out[key] = int(val.split()[0])
+    return {"peak_kib": out.get("VmHWM", 0), "rss_kib": out.get("VmRSS", 0)}
+
+
+class Case:
+    """One scene built as the solver builds it; the matrix is A = M^-1 L (explicit form)."""
+
+    def __init__(self, scene, comm, keep_csr: bool):
+        self.scene, self.comm = scene, comm
+        size, rank = comm.size, comm.rank
+        comm.Barrier()
+        t0 = time.perf_counter()
+        particles = build_particles(scene)
+        t1 = time.perf_counter()
+        layout = make_layout(particles, size, rank)
+        t2 = time.perf_counter()
+        problem = build_problem(scene, particles, layout, comm)
+        t3 = time.perf_counter()
+        heat_cap = particles.heat_capacity[layout.owned]
+        csr = problem.L
+        mat = _petsc_matrix(comm, layout, csr, row_scale=1.0 / heat_cap)
+        t4 = time.perf_counter()
+        self.csr = None
+        if keep_csr:                          # the same scaled matrix, for the scipy loop
+            self.csr = csr.copy()
+            self.csr.data *= np.repeat(1.0 / heat_cap, np.diff(csr.indptr))
+        problem.L = None
+        del csr
+        M = mat.createVecLeft()
+        M.setArray(heat_cap)
+        t5 = time.perf_counter()
+        bound = stability_bound(mat, M, scaled=True)
+        t6 = time.perf_counter()
+        local = {"particles": t1 - t0, "partition": t2 - t1, "pairs_and_rows": t3 - t2,
+                 "assembly": t4 - t3, "stability_bound": t6 - t5}
+        self.timings = {k: comm.allreduce(v, op=MPI.MAX) for k, v in local.items()}
+        self.timings["setup"] = comm.allreduce(t4 - t0, op=MPI.MAX)   # particles .. assembly
+        self.particles, self.layout, self.problem = particles, layout, problem
+        self.mat, self.M, self.heat_cap, self.bound = mat, M, heat_cap, bound
+        info = mat.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)
+        self.nnz = int(info["nz_used"])
+        self.n = layout.n_global
+        self.pairs = comm.allreduce(problem.pairs)
+
+    def info(self) -> dict:
+        return {"rows": self.n, "wall_particles": int(self.particles.n - self.particles.n_solid),
+                "nnz": self.nnz, "nnz_per_row": self.nnz / self.n, "pairs": self.pairs,
+                "dt_stable": self.bound.dt_stable, "ranks": self.comm.size,
+                "lattice": list(self.scene.lattice_shape), "h_ratio": self.scene.sph.h_ratio}
+
+
+def make_stepper(case: Case, dt: float) -> Stepper:
+    """The Stepper exactly as sphpetsc.solver builds it for an explicit run."""
+    scene, comm, problem = case.scene, case.comm, case.problem
+    source = None
+    if scene.has_laser:
+        dep, beam = problem.deposition, problem.beam
+
+        def source(t0, t1):
+            return dep.power(beam, t0, t1)
+        source.moving = beam.moving
+    wall_diag = None
+    if problem.wall_diag is not None:
+        wall_diag = case.M.duplicate()
+        wall_diag.setArray(problem.wall_diag)
+    hc = case.heat_cap
+    min_cap = comm.allreduce(float(hc.min()) if hc.size else math.inf, op=MPI.MIN)
+    t_wall = scene.boundary.temperature if scene.boundary.dirichlet else 0.0
+
+    def temperature_bound(state):
+        energy_in = state.deposited_J + max(0.0, -state.boundary_J)
+        return abs(t_wall) + 2.0 * energy_in / min_cap + 1e-12
+
+    stepper = Stepper(comm=comm, mat=case.mat, heat_capacity=case.M, source=source,
+                      wall_diag=wall_diag, wall_temperature=t_wall, ts_type="euler", dt=dt,
+                      explicit_scaled=True, temperature_bound=temperature_bound, progress=None,
+                      boundary_rule="left")
+    T = case.M.duplicate()
+    T.set(0.0)
+    stepper.start(T)
+    stepper.ts.setMaxTime(1e300)              # steps are counted, not timed out
+    return stepper
+
+
+class Worker:
+    def __init__(self, args, comm):
+        self.args, self.comm = args, comm
+        self.scene = load_scene(args.case, args.set)
+        self.case = Case(self.scene, comm, keep_csr=comm.size == 1)
+        dt = self.scene.run.dt
+        if dt == "auto" or dt > self.case.bound.dt_stable:
+            dt = 0.9 * self.case.bound.dt_stable
+        self.dt = float(dt)
+        self.stepper = make_stepper(self.case, self.dt)
+        self.steps = {"ts": 0, "scipy": 0, "pysph": 0}
+        self.T_scipy = None
+        self.pysph = None
+        self.y = self.case.mat.createVecLeft()
+
+    # -- engines ---------------------------------------------------------------------------
+    def op_ts(self, steps):
+        ts = self.stepper.ts
+        self.comm.Barrier()
+        t0 = time.perf_counter()
+        ts.setMaxSteps(ts.getStepNumber() + steps)
+        ts.solve(self.stepper.u)
+        self.comm.Barrier()
+        dt = time.perf_counter() - t0
+        reason = ts.getConvergedReason()
+        if self.stepper.failure is not None or reason != PETSc.TS.ConvergedReason.CONVERGED_ITS:
+            raise RuntimeError(f"TS stopped early: reason {reason}, {self.stepper.failure}")
+        self.steps["ts"] += steps
+        return {"time_s": dt, "per_step_s": dt / steps, "steps": steps}
+
+    def op_mult(self, n):
+        x, y, mat = self.stepper.u, self.y, self.case.mat
+        self.comm.Barrier()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            mat.mult(x, y)
+        self.comm.Barrier()
+        dt = time.perf_counter() - t0
+        return {"time_s": dt, "per_mult_s": dt / n, "n": n}
+
+    def _q(self):
+        return self.stepper.q.getArray(readonly=True).copy()
+
+    def op_scipy(self, steps):
+        if self.comm.size != 1:
+            raise RuntimeError("the scipy loop runs on 1 rank")
+        A, dt = self.case.csr, self.dt
+        if self.T_scipy is None:
+            self.T_scipy = np.zeros(self.case.n)
+            self.q = self._q()
+        T, q = self.T_scipy, self.q
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            T = T + dt * (A @ T + q)
+        dt_wall = time.perf_counter() - t0
+        self.T_scipy = T
+        self.steps["scipy"] += steps
+        return {"time_s": dt_wall, "per_step_s": dt_wall / steps, "steps": steps}
+
+    def op_pysph_init(self):
+        from .pysph_engine import PySPHConduction
+        t0 = time.perf_counter()
+        self.pysph = PySPHConduction(self.case.particles, self.case.layout, h=self.scene.h,
+                                     q_rows=self._q(), dt=self.dt)
+        self.pysph.step(1)                   # compiles (or loads) the generated extension
+        self.pysph.reset()
+        return {"init_s": time.perf_counter() - t0, **self.pysph.describe()}
+
+    def op_pysph(self, steps):
+        t0 = time.perf_counter()
+        self.pysph.step(steps)
+        dt = time.perf_counter() - t0
+        self.steps["pysph"] += steps
+        return {"time_s": dt, "per_step_s": dt / steps, "steps": steps}
+
+    def op_compare(self):
+        T = self.stepper.u.getArray(readonly=True)
+        out = {"steps": dict(self.steps), "T_max": float(np.max(np.abs(T))) if T.size else 0.0}
+        scale = out["T_max"] or 1.0
+        if self.T_scipy is not None:
+            out["scipy_same_steps"] = self.steps["scipy"] == self.steps["ts"]
+            out["scipy_max_rel_diff"] = float(np.max(np.abs(self.T_scipy - T)) / scale)
+        if self.pysph is not None:
+            Tp = self.pysph.temperatures_rows()
+            out["pysph_same_steps"] = self.steps["pysph"] == self.steps["ts"]
+            out["pysph_max_rel_diff"] = float(np.max(np.abs(Tp - T)) / scale)
+            solid = np.abs(T) > 1e-3 * scale        # also pointwise, where T is not tiny
+            out["pysph_max_pointwise_rel_diff"] = float(np.max(np.abs(Tp[solid] - T[solid])
+                                                               / np.abs(T[solid])))
+        return out
+
+    def op_setup(self):
+        case = Case(self.scene, self.comm, keep_csr=False)
+        t = dict(case.timings)
+        case.mat.destroy()
+        del case
+        return t
+
+    def op_mem(self):
+        return {"per_rank": self.comm.gather(memory_kib(), root=0)}
+
+    def op_info(self):
+        return {**self.case.info(), "dt": self.dt, "setup_timings_s": self.case.timings,
+                "steps": dict(self.steps)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--case", default="static-cuboid")
+    ap.add_argument("--set", action="append", default=[])
+    args = ap.parse_args(argv)
+    comm = MPI.COMM_WORLD
+    rank = comm.rank
+
+    def reply(obj):
+        if rank == 0:
+            sys.stdout.write("@@ " + json.dumps(obj) + "\n")
+            sys.stdout.flush()
+
+    try:
+        worker = Worker(args, comm)
+        reply({"ok": True, "op": "ready", **worker.op_info()})
+    except Exception as exc:                              # noqa: BLE001 - reported to the parent
+        reply({"ok": False, "op": "ready", "error": f"{type(exc).__name__}: {exc}"})
+        raise
+    while True:
+        line = sys.stdin.readline() if rank == 0 else None
+        line = comm.bcast(line, root=0)
+        if not line:
+            break
+        cmd = json.loads(line)
+        op = cmd.pop("op")
+        if op == "quit":
+            reply({"ok": True, "op": "quit"})
+            break
+        try:
+            result = getattr(worker, f"op_{op}")(**cmd)
+            reply({"ok": True, "op": op, **result})
+        except Exception as exc:                          # noqa: BLE001
+            reply({"ok": False, "op": op, "error": f"{type(exc).__name__}: {exc}"})
+
+
+if __name__ == "__main__":
+    main()
