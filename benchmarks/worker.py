@@ -13,7 +13,8 @@ line ``@@ {json}`` on stdout (rank 0).  Commands ("op"):
   callback MatMult + AXPY of the source, pre/post-step hooks, guards), timed around ``ts.solve``;
 * ``mult`` ``n``: ``n`` bare ``mat.mult`` calls;
 * ``scipy`` ``steps`` (1 rank): the plain scipy loop ``T = T + dt*(A@T + q)`` on the same matrix;
-* ``pysph_init`` / ``pysph`` ``steps`` (1 rank): PySPH on the same particles (benchmarks.pysph_engine);
+* ``pysph_init`` ``integrator`` / ``pysph`` ``steps`` ``integrator`` (1 rank): PySPH on the same
+  particles (benchmarks.pysph_engine), integrator "default" or "static";
 * ``compare``: the engines' temperatures against the TS one (each must have taken the same steps);
 * ``mem``: peak and current resident memory per rank;  ``quit``.
 """
@@ -142,9 +143,9 @@ class Worker:
             dt = 0.9 * self.case.bound.dt_stable
         self.dt = float(dt)
         self.stepper = make_stepper(self.case, self.dt)
-        self.steps = {"ts": 0, "scipy": 0, "pysph": 0}
+        self.steps = {"ts": 0, "scipy": 0}
         self.T_scipy = None
-        self.pysph = None
+        self.pysph = {}
         self.y = self.case.mat.createVecLeft()
 
     # -- engines ---------------------------------------------------------------------------
@@ -191,20 +192,25 @@ class Worker:
         self.steps["scipy"] += steps
         return {"time_s": dt_wall, "per_step_s": dt_wall / steps, "steps": steps}
 
-    def op_pysph_init(self):
+    def op_pysph_init(self, integrator="default"):
         from .pysph_engine import PySPHConduction
         t0 = time.perf_counter()
-        self.pysph = PySPHConduction(self.case.particles, self.case.layout, h=self.scene.h,
-                                     q_rows=self._q(), dt=self.dt)
-        self.pysph.step(1)                   # compiles (or loads) the generated extension
-        self.pysph.reset()
-        return {"init_s": time.perf_counter() - t0, **self.pysph.describe()}
+        eng = PySPHConduction(self.case.particles, self.case.layout, h=self.scene.h,
+                              q_rows=self._q(), dt=self.dt, integrator=integrator)
+        t1 = time.perf_counter()
+        eng.step(1)                          # first step: neighbour lists, caches
+        eng.reset()
+        self.pysph[integrator] = eng
+        self.steps[f"pysph_{integrator}"] = 0
+        return {"compile_and_build_s": t1 - t0, "first_step_s": time.perf_counter() - t1,
+                **eng.describe()}
 
-    def op_pysph(self, steps):
+    def op_pysph(self, steps, integrator="default"):
+        eng = self.pysph[integrator]
         t0 = time.perf_counter()
-        self.pysph.step(steps)
+        eng.step(steps)
         dt = time.perf_counter() - t0
-        self.steps["pysph"] += steps
+        self.steps[f"pysph_{integrator}"] += steps
         return {"time_s": dt, "per_step_s": dt / steps, "steps": steps}
 
     def op_compare(self):
@@ -214,13 +220,13 @@ class Worker:
         if self.T_scipy is not None:
             out["scipy_same_steps"] = self.steps["scipy"] == self.steps["ts"]
             out["scipy_max_rel_diff"] = float(np.max(np.abs(self.T_scipy - T)) / scale)
-        if self.pysph is not None:
-            Tp = self.pysph.temperatures_rows()
-            out["pysph_same_steps"] = self.steps["pysph"] == self.steps["ts"]
-            out["pysph_max_rel_diff"] = float(np.max(np.abs(Tp - T)) / scale)
-            solid = np.abs(T) > 1e-3 * scale        # also pointwise, where T is not tiny
-            out["pysph_max_pointwise_rel_diff"] = float(np.max(np.abs(Tp[solid] - T[solid])
-                                                               / np.abs(T[solid])))
+        sel = np.abs(T) > 1e-6 * scale                  # pointwise, where T is not ~ 0
+        for kind, eng in self.pysph.items():
+            Tp = eng.temperatures_rows()
+            out[f"pysph_{kind}_same_steps"] = self.steps[f"pysph_{kind}"] == self.steps["ts"]
+            out[f"pysph_{kind}_max_rel_diff"] = float(np.max(np.abs(Tp - T)) / scale)
+            out[f"pysph_{kind}_max_pointwise_rel_diff"] = float(
+                np.max(np.abs(Tp[sel] - T[sel]) / np.abs(T[sel])))
         return out
 
     def op_setup(self):

@@ -16,7 +16,7 @@ from pathlib import Path
 from .scene import SceneError, builtin_cases, load_scene
 
 USAGE = """usage: python -m sphpetsc [run] CASE [--set key=value ...] [--out DIR] [--allow-unstable]
-                          [--no-fields] [PETSc options, e.g. -ts_type beuler]
+                          [--no-fields] [--plots] [PETSc options, e.g. -ts_type beuler]
        python -m sphpetsc cases"""
 
 
@@ -57,6 +57,7 @@ def _run_parser():
     p.add_argument("--out", type=Path)
     p.add_argument("--allow-unstable", action="store_true")
     p.add_argument("--no-fields", action="store_true", help="skip the VTU field files")
+    p.add_argument("--plots", action="store_true", help="write PNG figures (matplotlib)")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -117,7 +118,7 @@ def cmd_run(args, petsc_args) -> int:
             raise SceneError(made)
         log = (lambda *a, **k: None) if ns.quiet else (lambda *a, **k: print(*a, **k, flush=True))
         result = solver.run(scene, ts_type=ts_type, out_dir=out_dir, allow_unstable=ns.allow_unstable,
-                            write_fields=not ns.no_fields, log=log, comm=comm)
+                            write_fields=not ns.no_fields, plots=ns.plots, log=log, comm=comm)
     except SceneError as exc:
         if "out_dir" in locals() and comm.rank == 0:
             _remove_if_empty(out_dir)

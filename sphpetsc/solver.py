@@ -88,7 +88,7 @@ class Progress:
 
 
 def run(scene, *, ts_type: str, out_dir: Path | None, allow_unstable=False, write_fields=True,
-        log=print, comm=MPI.COMM_WORLD) -> RunResult:
+        plots=False, log=print, comm=MPI.COMM_WORLD) -> RunResult:
     rank, size = comm.rank, comm.size
     say = log if rank == 0 else (lambda *a, **k: None)
     t_start = time.perf_counter()
@@ -98,13 +98,13 @@ def run(scene, *, ts_type: str, out_dir: Path | None, allow_unstable=False, writ
         interrupted["flag"] = True
     old_handler = signal.signal(signal.SIGTERM, on_term)
     try:
-        return _run(scene, ts_type, out_dir, allow_unstable, write_fields, say, comm, rank, size,
+        return _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, say, comm, rank, size,
                     t_start, interrupted)
     finally:
         signal.signal(signal.SIGTERM, old_handler)
 
 
-def _run(scene, ts_type, out_dir, allow_unstable, write_fields, say, comm, rank, size, t_start,
+def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, say, comm, rank, size, t_start,
          interrupted):
     explicit = is_explicit(ts_type)
     # --- set-up: particles, partition, pairs, operator --------------------------------------
@@ -185,7 +185,7 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, say, comm, rank,
     T = M.duplicate()
     T.set(0.0)
     stepper.start(T)
-    history, errors, probe_rows, pvd = [], {}, [], []
+    history, errors, probe_rows, pvd, snapshots = [], {}, [], [], []
     out_dir = Path(out_dir) if out_dir is not None else None
     failure = None
     t_solve0 = time.perf_counter()
@@ -206,6 +206,8 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, say, comm, rank,
                     centre = probes.axis(t_out)
                     history.append((tau, t_out, float(T_all[centre[0]]) if centre.size else float("nan")))
                     probe_rows += probes.rows(t_out, tau, T_all, x_solid)
+                    if plots:
+                        snapshots.append((tau, t_out, T_all))
                     if use_analytic:
                         sel = surf & diagnostics.near_spot(x_solid, scene, t_out)
                         ref = diagnostics.analytic_field(scene, x_solid[sel], -x_solid[sel, 2], t_out)
@@ -297,6 +299,10 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, say, comm, rank,
         if probe_rows:
             output.write_csv(out_dir / "probes.csv", ["tau", "t_s", "line", "x_m", "y_m", "z_m",
                                                       "depth_m", "T_K"], probe_rows)
+        if plots and snapshots:
+            from .plots import make_plots
+            summary["plots"] = make_plots(out_dir, scene, particles.cell[:n_solid], particles.x[:n_solid],
+                                          depth_all, particles.dx, snapshots, history)
         output.write_json(out_dir / "summary.json", summary)
     if failure is not None:
         say(f"[sphpetsc] run stopped: {failure}")
