@@ -70,7 +70,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "radius": ("float", 5.0e-5, POSITIVE),            # hemisphere radius
     },
     "particles": {
-        "per_side": ("int", 31, _range(3, 400)),          # particles along the shorter horizontal side
+        "per_side": ("int", 31, _range(1, 400)),          # particles along the shorter horizontal side
         "jitter": ("float", 0.0, _range(0.0, 0.45)),      # random displacement, fraction of dx
         "seed": ("int", 0, NONNEG),
     },

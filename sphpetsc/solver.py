@@ -186,6 +186,14 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, say, comm
     T.set(0.0)
     stepper.start(T)
     history, errors, probe_rows, pvd, snapshots = [], {}, [], [], []
+    warnings = []
+    if scene.sph.laplacian == "fourth_order":
+        warnings.append("sph.laplacian = 'fourth_order' has negative off-diagonal weights: no discrete "
+                        "maximum principle is promised (small undershoots near steep fronts are possible)")
+    for w in warnings:
+        say(f"[sphpetsc] warning: {w}")
+    t_floor = min(0.0, t_wall)             # the initial minimum (T = 0, walls at T_wall)
+    undershoot = None
     out_dir = Path(out_dir) if out_dir is not None else None
     failure = None
     t_solve0 = time.perf_counter()
@@ -200,11 +208,21 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, say, comm
                 raise Interrupted(f"interrupted (SIGTERM) at step {stepper.state.step}, "
                                   f"t = {stepper.state.t:.6g} s")
             T_all = _gather_rows(comm, layout, T.getArray(readonly=True).copy(), n_solid)
+            stored_now = comm.allreduce(float(np.dot(heat_cap, T.getArray(readonly=True))))
             if rank == 0:
                 line = f"  tau {tau:6.3f}  step {stepper.state.step:7d}  Tmax {T_all.max():.5g} K"
+                tmin = float(T_all.min())
+                if tmin < t_floor - 1e-9 * max(abs(T_all.max()), 1e-300) and undershoot is None:
+                    undershoot = {"tau": tau, "min_T": tmin, "max_T": float(T_all.max())}
+                    msg = (f"discrete maximum principle violated at tau {tau:g}: min T = {tmin:.4g} K below "
+                           f"the initial minimum {t_floor:g} K ({actual_ts_type}, dt {dt:.3g} s); an "
+                           "L-stable scheme (beuler, bdf) or a smaller step avoids it")
+                    warnings.append(msg)
+                    say(f"[sphpetsc] warning: {msg}")
                 if scene.has_laser:
                     centre = probes.axis(t_out)
-                    history.append((tau, t_out, float(T_all[centre[0]]) if centre.size else float("nan")))
+                    history.append((tau, t_out, float(T_all[centre[0]]) if centre.size else float("nan"),
+                                    stored_now))
                     probe_rows += probes.rows(t_out, tau, T_all, x_solid)
                     if plots:
                         snapshots.append((tau, t_out, T_all))
@@ -263,11 +281,13 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, say, comm
                                              if absorbed else None)},
         "scene": scene.to_dict(),
     }
+    summary["warnings"] = warnings
+    summary["maximum_principle"] = {"violated": undershoot is not None, **(undershoot or {})}
     if use_analytic and rank == 0:
         summary["error_vs_analytic"] = {"metric": "eq10_surface", "by_tau": errors,
                                         "max": max(errors.values()) if errors else None}
     if scene.has_laser and rank == 0:
-        summary["beam_centre_history"] = [{"tau": a, "t": b, "T": c} for a, b, c in history]
+        summary["beam_centre_history"] = [{"tau": a, "t": b, "T": c, "stored_J": e} for a, b, c, e in history]
     if failure is not None:
         summary["failure"] = {"message": str(failure), "step": getattr(failure, "step", st.step),
                               "time_s": getattr(failure, "time_s", st.t),
