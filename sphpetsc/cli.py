@@ -17,6 +17,8 @@ from .scene import SceneError, builtin_cases, load_scene
 
 USAGE = """usage: python -m sphpetsc [run] CASE [--set key=value ...] [--out DIR] [--allow-unstable]
                           [--no-fields] [--plots] [PETSc options, e.g. -ts_type beuler]
+       python -m sphpetsc compare CASE [--set ...] [--out DIR] [--order 1|2] [--level N]
+       python -m sphpetsc study accuracy-cost [--quick] [--out DIR]
        python -m sphpetsc cases"""
 
 
@@ -87,7 +89,7 @@ def cmd_cases() -> int:
     return 0
 
 
-def cmd_run(args, petsc_args) -> int:
+def cmd_run(args, petsc_args, compare=False) -> int:
     import petsc4py
     petsc4py.init([sys.argv[0]] + petsc_args)
     from mpi4py import MPI
@@ -96,14 +98,19 @@ def cmd_run(args, petsc_args) -> int:
     from .stepping import known_ts_types
     comm = MPI.COMM_WORLD
     try:
-        ns = _run_parser().parse_args(args)
+        parser = _run_parser()
+        if compare:
+            parser.add_argument("--order", type=int, choices=(1, 2), default=2, help="FEM element order")
+            parser.add_argument("--level", type=int, default=0, help="FEM mesh refinement level")
+        ns = parser.parse_args(args)
         scene = load_scene(ns.case, ns.set)
         opts = PETSc.Options()
         ts_type = opts.getString("ts_type", scene.run.ts_type)
         if ts_type not in known_ts_types():
             key = "-ts_type" if opts.hasName("ts_type") else "run.ts_type"
             raise SceneError(f"{key}: unknown TS type {ts_type!r}; try euler, rk, beuler, cn, bdf, arkimex")
-        out_dir = ns.out or Path("runs") / f"{scene.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        stamp = time.strftime('%Y%m%d-%H%M%S')
+        out_dir = ns.out or Path("runs") / (f"compare-{scene.name}-{stamp}" if compare else f"{scene.name}-{stamp}")
         _check_out_dir(out_dir)
         from . import solver
         # Validation done: only now create the folder (a bad scene leaves nothing behind).
@@ -117,6 +124,15 @@ def cmd_run(args, petsc_args) -> int:
         if made:
             raise SceneError(made)
         log = (lambda *a, **k: None) if ns.quiet else (lambda *a, **k: print(*a, **k, flush=True))
+        if compare:
+            from .report import compare as run_compare
+            if not scene.has_laser:
+                raise SceneError("compare: the scene has no [laser] table; nothing to compare")
+            code = run_compare(scene, ts_type=ts_type, out_dir=out_dir, fem_order=ns.order,
+                               fem_level=ns.level, comm=comm, log=log)
+            if comm.rank == 0 and not ns.quiet:
+                print(f"[sphpetsc] comparison in {out_dir}/ (report.md, comparison.json, *.png; sph/ holds the SPH run)")
+            return code
         result = solver.run(scene, ts_type=ts_type, out_dir=out_dir, allow_unstable=ns.allow_unstable,
                             write_fields=not ns.no_fields, plots=ns.plots, log=log, comm=comm)
     except SceneError as exc:
@@ -133,6 +149,24 @@ def cmd_run(args, petsc_args) -> int:
     if comm.rank == 0 and not ns.quiet:
         print(f"[sphpetsc] outputs in {result.out_dir}/ (summary.json, final.npz, fields.pvd, probes.csv)")
     return result.exit_code
+
+
+def cmd_study(args) -> int:
+    p = _Parser(prog="python -m sphpetsc study", add_help=False)
+    p.add_argument("name", choices=["accuracy-cost"])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--out", type=Path)
+    try:
+        ns = p.parse_args(args)
+        out = ns.out or Path("runs") / f"study-{ns.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        _check_out_dir(out)
+    except SceneError as exc:
+        return _error(str(exc))
+    from .study import accuracy_cost
+    result = accuracy_cost(out, ns.quick, log=lambda *a: print(*a, flush=True))
+    print(f"[sphpetsc] study in {out}/ (study.json, study.md, accuracy_cost.png); "
+          f"Pareto front: {len(result['front'])} configurations")
+    return 0
 
 
 def _remove_if_empty(path: Path) -> None:
@@ -154,8 +188,10 @@ def main(argv=None) -> int:
             return cmd_cases()
         if command == "run":
             return cmd_run(ours[1:], petsc_args)
-        if command in ("compare", "study"):
-            return _error(f"{command}: not available yet")
+        if command == "compare":
+            return cmd_run(ours[1:], petsc_args, compare=True)
+        if command == "study":
+            return cmd_study(ours[1:])
         return cmd_run(ours, petsc_args)
     except KeyboardInterrupt:
         print("sphpetsc: interrupted", file=sys.stderr)

@@ -34,6 +34,7 @@ class RunResult:
     summary: dict
     out_dir: Path | None
     exit_code: int
+    snapshots: list = None     # rank 0, with keep_snapshots: [(tau, t, T in id order)]
 
 
 def _gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
@@ -88,7 +89,7 @@ class Progress:
 
 
 def run(scene, *, ts_type: str, out_dir: Path | None, allow_unstable=False, write_fields=True,
-        plots=False, log=print, comm=MPI.COMM_WORLD) -> RunResult:
+        plots=False, keep_snapshots=False, log=print, comm=MPI.COMM_WORLD) -> RunResult:
     rank, size = comm.rank, comm.size
     say = log if rank == 0 else (lambda *a, **k: None)
     t_start = time.perf_counter()
@@ -98,14 +99,14 @@ def run(scene, *, ts_type: str, out_dir: Path | None, allow_unstable=False, writ
         interrupted["flag"] = True
     old_handler = signal.signal(signal.SIGTERM, on_term)
     try:
-        return _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, say, comm, rank, size,
-                    t_start, interrupted)
+        return _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snapshots, say, comm,
+                    rank, size, t_start, interrupted)
     finally:
         signal.signal(signal.SIGTERM, old_handler)
 
 
-def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, say, comm, rank, size, t_start,
-         interrupted):
+def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snapshots, say, comm, rank, size,
+         t_start, interrupted):
     explicit = is_explicit(ts_type)
     # --- set-up: particles, partition, pairs, operator --------------------------------------
     particles = build_particles(scene)
@@ -224,13 +225,13 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, say, comm
                     history.append((tau, t_out, float(T_all[centre[0]]) if centre.size else float("nan"),
                                     stored_now))
                     probe_rows += probes.rows(t_out, tau, T_all, x_solid)
-                    if plots:
-                        snapshots.append((tau, t_out, T_all))
                     if use_analytic:
                         sel = surf & diagnostics.near_spot(x_solid, scene, t_out)
                         ref = diagnostics.analytic_field(scene, x_solid[sel], -x_solid[sel, 2], t_out)
                         errors[f"{tau:g}"] = diagnostics.eq10_error(T_all[sel], ref)
                         line += f"  eq10 {errors[f'{tau:g}']:.3f} %"
+                if keep_snapshots or (plots and scene.has_laser):
+                    snapshots.append((tau, t_out, T_all))
                 if out_dir is not None and write_fields:
                     name = f"fields_{k:04d}.vtu"
                     fields = {"T": np.concatenate([T_all, np.full(particles.n - n_solid, t_wall)]),
@@ -326,4 +327,5 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, say, comm
         output.write_json(out_dir / "summary.json", summary)
     if failure is not None:
         say(f"[sphpetsc] run stopped: {failure}")
-    return RunResult(summary=summary, out_dir=out_dir, exit_code=0 if failure is None else 3)
+    return RunResult(summary=summary, out_dir=out_dir, exit_code=0 if failure is None else 3,
+                     snapshots=snapshots if keep_snapshots else None)
