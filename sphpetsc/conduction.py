@@ -17,6 +17,16 @@ mirror.  A ghost b' of b adds V_a V_b K F(|r_a - r_b'|) to the pair (a, b); sinc
 |r_a - r_b'| = |r_b - r_a'| the matrix stays symmetric with zero row sums (exactly conservative,
 an M-matrix), and the kernel support of a particle near the face is complete, which makes the
 Laplacian consistent there with zero flux through the face.
+
+Surface treatment "corrected": the same idea on an arbitrary (curved, detected) free surface, after
+the multiple-boundary-tangent method of Yildiz, Rook & Suleman (2009), "SPH with the multiple
+boundary tangent method", Int. J. Numer. Meth. Engng 77, 1416-1438: each particle near the surface
+mirrors its neighbours across the tangent plane at its nearest surface particle (Marrone normal,
+half a cell beyond its centre).  Particles a and b may see different planes, so the ghost weight
+of the pair is the mean of a's ghost of b and b's ghost of a: the matrix stays symmetric,
+conservative and an M-matrix; on a flat face it is the mirror treatment.  The tangent plane is a
+first-order model of the surface, so the correction is consistent to first order in curvature;
+at edges and corners only the nearest face is mirrored.
 """
 
 from __future__ import annotations
@@ -72,8 +82,25 @@ def mirror_ghosts(x, planes, radius):
     return np.vstack(pos), np.concatenate(src)
 
 
+def _tangent_ghost_F(x, i, j, planes, kernel_F, h):
+    """Mean ghost pair factor of pairs (i, j): j mirrored in i's tangent plane and i in j's."""
+    point, normal, has = planes
+    out = np.zeros(i.size)
+    for a, b in ((i, j), (j, i)):
+        sel = np.flatnonzero(has[a])
+        if sel.size == 0:
+            continue
+        aa, bb = a[sel], b[sel]
+        side = np.einsum("ij,ij->i", x[bb] - point[aa], normal[aa])
+        inside = side < 0                         # b is inside the body as seen from a's plane
+        ghost = x[bb] - 2.0 * side[:, None] * normal[aa]
+        d = np.linalg.norm(x[aa] - ghost, axis=1)
+        out[sel] += 0.5 * np.where(inside, kernel_F(d, h), 0.0)
+    return out
+
+
 def assemble_rows(particles, layout, local_ids, *, h, kernel="wendland_c2", mean="arithmetic",
-                  mirror_planes=(), laplacian="standard"):
+                  mirror_planes=(), laplacian="standard", tangent_planes=None):
     """Rows of L for the owned particles (the first layout.n_local entries of local_ids)."""
     _, kernel_F = KERNELS[kernel]
     if laplacian == "fourth_order":
@@ -93,7 +120,10 @@ def assemble_rows(particles, layout, local_ids, *, h, kernel="wendland_c2", mean
             j = np.where(is_ghost, ghost_src[np.maximum(j - n_loc, 0)], j)
             keep = ~(is_ghost & (j == i))          # a particle's own image carries no flux
             i, j, r = i[keep], j[keep], r[keep]
-        w = vol[i] * vol[j] * pair_conductivity(k[i], k[j], mean) * kernel_F(r, h)   # < 0
+        F = kernel_F(r, h)
+        if tangent_planes is not None:
+            F = F + _tangent_ghost_F(x, i, j, tangent_planes, kernel_F, h)
+        w = vol[i] * vol[j] * pair_conductivity(k[i], k[j], mean) * F   # < 0
         n_pairs += i.size
         solid = col[j] >= 0
         n = stop - start

@@ -36,6 +36,8 @@ class Problem:
     beam: Beam = None
     deposition: Deposition = None
     absorbed_power: object = None         # callable (t0, t1) -> W, independent of the cells
+    surface_ids: np.ndarray = None        # ids of all surface particles (every rank), id order
+    surface_normals: np.ndarray = None    # their outward normals
     surface_flag: np.ndarray = None       # (n_local,) Marrone surface particles (detection only)
     surface_normal: np.ndarray = None     # (n_local, 3)
     normalise_columns: bool = False       # detected depth: scale each beam column to its absorption
@@ -59,18 +61,55 @@ class Effect:
         raise NotImplementedError
 
 
+def _needs_detection(scene) -> bool:
+    depth = scene.has_laser and (scene.laser.depth == "detect" or
+                                 (scene.laser.depth == "auto" and scene.geometry.shape != "cuboid"))
+    return depth or scene.sph.surface_treatment == "corrected"
+
+
+class SurfaceDetection(Effect):
+    """Marrone detection on each rank's rows (owned + halo neighbours); the surface particles
+    (only those) are gathered from all ranks, in id order so the result is rank-count independent."""
+    name = "surface_detection"
+
+    @staticmethod
+    def active(scene):
+        return _needs_detection(scene)
+
+    def build(self, p):
+        from . import surface
+        s, parts = p.scene, p.particles
+        p.local_ids = local_particles(parts, p.layout, SUPPORT * s.h)
+        ids = p.local_ids
+        rows = surface.detect(parts.x[ids], parts.volume[ids], ~parts.wall[ids], p.layout.n_local, h=s.h,
+                              dx=parts.dx, kernel=s.sph.kernel)
+        p.surface_flag, p.surface_normal = rows.flag, rows.normal
+        gathered = p.comm.allgather((p.owned[rows.flag], rows.normal[rows.flag]))
+        sid = np.concatenate([g[0] for g in gathered])
+        snormal = np.concatenate([g[1] for g in gathered]) if sid.size else np.zeros((0, 3))
+        order = np.argsort(sid)
+        p.surface_ids, p.surface_normals = sid[order], snormal[order]
+
+
 class Conduction(Effect):
     name = "conduction"
 
     def build(self, p):
         s = p.scene
-        p.local_ids = local_particles(p.particles, p.layout, SUPPORT * s.h)
+        if p.local_ids is None:
+            p.local_ids = local_particles(p.particles, p.layout, SUPPORT * s.h)
         planes = free_planes(s) if s.sph.surface_treatment == "mirror" else ()
-        self.name = "conduction" + ("+mirror" if planes else "") + (
+        tangent = None
+        if s.sph.surface_treatment == "corrected":
+            from .surface import tangent_planes
+            parts = p.particles
+            tangent = tangent_planes(parts.x[p.local_ids], parts.x[p.surface_ids], p.surface_normals,
+                                     parts.dx, SUPPORT * s.h)
+        self.name = "conduction" + ("+mirror" if planes else "") + ("+corrected" if tangent else "") + (
             "+fourth_order" if s.sph.laplacian == "fourth_order" else "")
         rows = assemble_rows(p.particles, p.layout, p.local_ids, h=s.h, kernel=s.sph.kernel,
                              mean=s.sph.conductivity_mean, mirror_planes=planes,
-                             laplacian=s.sph.laplacian)
+                             laplacian=s.sph.laplacian, tangent_planes=tangent)
         p.L, p.pairs, p.wall_coupling = rows.matrix, rows.pairs, rows.wall_diag
 
 
@@ -104,10 +143,9 @@ class PlaneDepth(Effect):
 
 
 class DetectedDepth(Effect):
-    """Curved or unknown entry surface: Marrone detection on each rank's rows (owned + halo
-    neighbours), the surface particles gathered from all ranks (only those), then the depth of
-    every owned particle along the beam by inverse-distance weighting (surface.py)."""
-    name = "surface_detection+depth_detect"
+    """Curved or unknown entry surface: the depth of every owned particle along the beam from the
+    detected surface particles (surface.py)."""
+    name = "depth_detect"
 
     @staticmethod
     def active(scene):
@@ -117,18 +155,8 @@ class DetectedDepth(Effect):
     def build(self, p):
         from . import surface
         s, parts = p.scene, p.particles
-        ids = p.local_ids
-        n_rows = p.layout.n_local
-        rows = surface.detect(parts.x[ids], parts.volume[ids], ~parts.wall[ids], n_rows, h=s.h,
-                              dx=parts.dx, kernel=s.sph.kernel)
-        p.surface_flag, p.surface_normal = rows.flag, rows.normal
         comm = p.comm
-        mine = p.owned[rows.flag]
-        gathered = comm.allgather((mine, rows.normal[rows.flag]))
-        sid = np.concatenate([g[0] for g in gathered])
-        snormal = np.concatenate([g[1] for g in gathered]) if sid.size else np.zeros((0, 3))
-        order = np.argsort(sid)                      # rank-count independent order
-        sid, snormal = sid[order], snormal[order]
+        sid, snormal = p.surface_ids, p.surface_normals
         n_solid = parts.n_solid
         entries = surface.entry_points(parts.x[sid], snormal, parts.x[:n_solid],
                                        s.laser.direction, parts.dx)
@@ -174,7 +202,7 @@ class LaserSource(Effect):
         self.name = "+".join(names)
 
 
-EFFECTS = (Conduction, DirichletWalls, PlaneDepth, DetectedDepth, LaserSource)
+EFFECTS = (SurfaceDetection, Conduction, DirichletWalls, PlaneDepth, DetectedDepth, LaserSource)
 
 
 def build_problem(scene, particles, layout, comm) -> Problem:

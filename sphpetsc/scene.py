@@ -83,7 +83,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "kernel": ("str", "wendland_c2", _choice("wendland_c2")),
         "h_ratio": ("float", 2.5, _range(1.0, 4.0)),
         "conductivity_mean": ("str", "arithmetic", _choice("arithmetic", "harmonic")),
-        "surface_treatment": ("str", "none", _choice("none", "mirror")),
+        "surface_treatment": ("str", "none", _choice("none", "mirror", "corrected")),
         # "fourth_order": cancel the O(h^2) kernel-smoothing error (kernels.fourth_order_F)
         "laplacian": ("str", "standard", _choice("standard", "fourth_order")),
     },

@@ -42,7 +42,7 @@ def test_detected_depth_on_cuboid_top_equals_geometry(tmp_path):
     run_cli(["static-cuboid", "--set", "particles.per_side=15", "--set", "laser.depth='detect'",
              "--set", "run.end_tau=0.2", "--no-fields", "--out", out], check=0)
     summary, f = read_run(out)
-    assert "surface_detection+depth_detect" in summary["effects"]
+    assert "surface_detection" in summary["effects"] and "depth_detect" in summary["effects"]
     sol = ~f["wall"]
     near = sol & (np.hypot(f["x"][:, 0], f["x"][:, 1]) <= 3e-5)
     assert np.abs(f["depth"][near] + f["x"][near, 2]).max() <= 0.05 * summary["dx"]
