@@ -57,16 +57,17 @@ def compare(scene, *, ts_type, out_dir: Path, fem_order=2, fem_level=0, comm=Non
     for k, (tau, t, T_sph) in enumerate(sph.snapshots):
         T_fem = fem.probe_values[k]
         near = surf & diagnostics.near_spot(x, scene, t)
-        axis = probes.axis(t)
+        axis_all = probes.axis(t)
+        axis = axis_all[depth[axis_all] <= 3 * las.w0]          # the heated part of the axis
         row = {"tau": tau, "sph_vs_fem_surface": _eq10(T_sph[near], T_fem[near]),
                "sph_vs_fem_axis": _eq10(T_sph[axis], T_fem[axis]),
-               "centre_sph": float(T_sph[axis[0]]), "centre_fem": float(T_fem[axis[0]])}
+               "centre_sph": float(T_sph[axis_all[0]]), "centre_fem": float(T_fem[axis_all[0]])}
         row["centre_difference_pct"] = 100 * (row["centre_sph"] - row["centre_fem"]) / row["centre_fem"]
         if with_ref:
             ref = diagnostics.analytic_field(scene, x[near], depth[near], t)
             row["sph_vs_analytic"] = _eq10(T_sph[near], ref)
             row["fem_vs_analytic"] = _eq10(T_fem[near], ref)
-            row["centre_analytic"] = float(diagnostics.analytic_field(scene, x[axis[:1]], depth[axis[:1]], t)[0])
+            row["centre_analytic"] = float(diagnostics.analytic_field(scene, x[axis_all[:1]], depth[axis_all[:1]], t)[0])
         rows.append(row)
 
     fs = fem.summary
@@ -80,7 +81,7 @@ def compare(scene, *, ts_type, out_dir: Path, fem_order=2, fem_level=0, comm=Non
                 "elements": fs.get("elements"), "setup_s": fs.get("timings_s", {}).get("setup"),
                 "solve_s": fs.get("timings_s", {}).get("solve"), "total_s": t_fem,
                 "energy": fs.get("energy"),
-                "max_error_vs_analytic": (fs.get("error_vs_analytic") or {}).get("max")},
+                "max_error_vs_analytic": (max(r["fem_vs_analytic"] for r in rows) if with_ref else None)},
     }
     result = {"case": scene.name, "scene": scene.to_dict(), "methods": methods, "by_tau": rows,
               "analytic_valid": with_ref}
@@ -118,7 +119,9 @@ def _markdown(r):
             line += f" {row['sph_vs_analytic']:.2f} | {row['fem_vs_analytic']:.2f} |"
         lines.append(line)
     lines += ["", "The SPH-vs-FEM columns use the eq. 10 form (mean relative difference, FEM as the reference) "
-              "over the top particle layer within 3 w0 of the spot, and over the particles on the beam axis.", ""]
+              "over the top particle layer within 3 w0 of the spot, and over the particles on the beam axis down to "
+              "3 w0 deep; errors against the analytic solution are over the same surface particles "
+              "(FEM evaluated at the particle positions).", ""]
     lines += [f"![{f}]({f})" for f in r.get("figures", [])]
     return "\n".join(lines) + "\n"
 

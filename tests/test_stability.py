@@ -83,6 +83,7 @@ def test_conductivity_contrast_1e4_harmonic(tmp_path):
 
 
 @pytest.mark.parametrize("treatment,laplacian,promise", [("none", "standard", True), ("mirror", "standard", True),
+                                                         ("corrected", "standard", True),
                                                          ("mirror", "fourth_order", False)])
 def test_jittered_matrix_is_an_m_matrix(tmp_path, treatment, laplacian, promise):
     s = load_scene("neumann-cuboid", ["particles.per_side=9", "particles.jitter=0.25", "sph.h_ratio=1.5",
@@ -90,8 +91,15 @@ def test_jittered_matrix_is_an_m_matrix(tmp_path, treatment, laplacian, promise)
     p = build_particles(s)
     lay = make_layout(p, 1, 0)
     planes = free_planes(s) if treatment == "mirror" else ()
-    L = assemble_rows(p, lay, local_particles(p, lay, 2 * s.h), h=s.h, mirror_planes=planes,
-                      laplacian=laplacian).matrix
+    ids = local_particles(p, lay, 2 * s.h)
+    tangent = None
+    if treatment == "corrected":
+        from sphpetsc.surface import detect, tangent_planes
+        r = detect(p.x[ids], p.volume[ids], ~p.wall[ids], lay.n_local, h=s.h, dx=p.dx)
+        sid = ids[:lay.n_local][r.flag]
+        tangent = tangent_planes(p.x[ids], p.x[sid], r.normal[r.flag], p.dx, 2 * s.h)
+    L = assemble_rows(p, lay, ids, h=s.h, mirror_planes=planes, laplacian=laplacian,
+                      tangent_planes=tangent).matrix
     A = sp.diags(1 / p.heat_capacity[lay.order]) @ L          # dT/dt = A T + q
     A = A.toarray()
     off = A - np.diag(np.diag(A))
