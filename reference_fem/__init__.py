@@ -1,1 +1,13 @@
-"""scikit-fem reference solve of sphpetsc scenes."""
+"""scikit-fem reference solve of sphpetsc scenes (gmsh meshes, P1/P2 tetrahedra, Crank-Nicolson).
+
+    from reference_fem import solve, build_mesh
+    result = solve(scene, order=2, level=0)          # FemResult
+
+See :mod:`reference_fem.solver` for the method, :mod:`reference_fem.mesh` for the meshes and
+:mod:`reference_fem.cli` for ``python -m reference_fem``.
+"""
+
+from .mesh import FemMesh, MeshParams, build_mesh
+from .solver import FemResult, probe_matrix, solve
+
+__all__ = ["FemMesh", "FemResult", "MeshParams", "build_mesh", "probe_matrix", "solve"]

@@ -1,0 +1,284 @@
+"""Finite-element solve of rho cp dT/dt = div(k grad T) + Q on a scene's body (scikit-fem).
+
+Discretisation and why:
+
+* P1 or P2 Lagrange tetrahedra on the graded gmsh mesh of :mod:`reference_fem.mesh`.  Mass M
+  (with rho cp) and stiffness K are assembled once; the source is integrated at the quadrature
+  points of a separate high-order rule (order 6, 15 positive weights; 7 for P2) with the exact
+  geometric depth (:mod:`reference_fem.source`), because exp(-alpha d) varies by e^0.5 across the
+  finest elements and a nodal interpolation of Q would mis-count the deposited energy.
+* Only the quadrature points where Q can exceed 1e-18 of its peak during the run (lateral
+  distance to the spot's track, depth) are kept, so re-evaluating the load for a moving spot is
+  cheap.  A moving spot's load over a step is its average over the step (2-point Gauss in time),
+  which is what the step's energy balance needs.
+* Time: Crank-Nicolson, started with two backward-Euler half steps (Rannacher) that damp the
+  start-up oscillation of CN after the source switches on.  A half BE step and a CN step share
+  the matrix M + dt/2 K, so one factorisation (scipy splu) or one set-up of PETSc CG of its
+  interior block serves the whole run (:mod:`reference_fem.linsolve` says which and why).
+  dt is adjusted down so each output interval is a whole number of steps and the outputs fall
+  exactly at scene.output_taus (distinct intervals get their own factorisation, cached).
+* Dirichlet faces (scene.boundary.dirichlet) fix their dofs at boundary.temperature; all other
+  boundaries are zero flux (natural).  The heat through the walls is the time integral of the
+  reaction, i.e. minus the residual of the full (unconstrained) system at the Dirichlet dofs, so
+  deposited = stored + boundary holds to solver round-off and checks the bookkeeping.
+* Probes: the field is sampled through a sparse matrix built once (:mod:`reference_fem.probes`),
+  which tolerates points slightly outside the mesh by projecting them onto the nearest element.
+* A second material (material.k_contrast for x > contrast_x) is evaluated at the quadrature
+  points; the mesh does not follow the interface, so that case is first-order accurate there.
+
+Default dt: 0.02 in tau = 4 D t / w0^2 (5e-6 s for the paper's data).  Measured on the static
+cuboid (P2, default mesh) against dt = tau 0.005: mean relative change of the surface field
+0.11 % at tau = 0.2 and 0.007 % at tau = 1 (tau 0.01: 0.023 % and 0.0015 %); the error of CN
+after the source switches on dominates early and decays.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from skfem import Basis, BilinearForm, ElementTetP1, ElementTetP2, asm
+from skfem.helpers import dot, grad
+
+from . import linsolve
+from . import source as src
+from .mesh import build_mesh
+from .probes import as_points, probe_matrix
+
+DEFAULT_DT_TAU = 0.02
+_ELEMENTS = {1: ElementTetP1, 2: ElementTetP2}
+_SOURCE_ORDER = {1: 6, 2: 7}
+
+
+@dataclass
+class FemResult:
+    """Output of :func:`solve`.  ``probe_values[i, j]`` is T [K] at output time ``times[i]`` and
+    probe point j (probe points as given: shape (3, n), or (n, 3) with n != 3)."""
+    taus: np.ndarray
+    times: np.ndarray
+    probe_values: np.ndarray
+    summary: dict
+    mesh: object
+    basis: object
+    T_final: np.ndarray
+    probe_points: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+# Source
+
+class SourceOperator:
+    """Load vector f(t)_i = int Q(x, t) phi_i dx from Q at the active quadrature points.
+
+    A Lagrange basis function takes the same values at the reference quadrature points in every
+    element (phi = phi_ref o F^-1, affine or curved), so f = scatter((Q dx) @ Phi_ref^T): no
+    per-element basis tables are stored."""
+
+    def __init__(self, scene, mesh, element, intorder):
+        self.scene = scene
+        qb = Basis(mesh, element, intorder=intorder)
+        x = qb.global_coordinates().value                     # (3, nel, nq)
+        dx = qb.dx                                            # (nel, nq)
+        las = scene.laser
+        keep = np.zeros(mesh.t.shape[1], dtype=bool)
+        if las.enabled:
+            # upper bound of Q over the run at each quadrature point, relative to the peak
+            xc0, xc1 = las.x0, las.x0 + scene.velocity * scene.end_time
+            lat2 = np.maximum(0.0, np.maximum(xc0 - x[0], x[0] - xc1)) ** 2 + (x[1] - las.y0) ** 2
+            d = src.depth(scene, x[0], x[1], x[2])
+            w = src.beam_radius(scene, d)
+            keep = (las.alpha * d + lat2 / (w * w) + 2.0 * np.log(w / las.w0) < 41.0).any(axis=1)
+        self.elements = np.nonzero(keep)[0]
+        self.x = x[:, self.elements]
+        self.dx = dx[self.elements]
+        self.phi = np.array([element.lbasis(qb.quadrature[0], i)[0] for i in range(qb.Nbfun)])
+        self.dofs = qb.element_dofs[:, self.elements]
+        self.N = qb.N
+
+    def total(self, t) -> float:
+        """int Q dV as the quadrature sees it [W]."""
+        if self.elements.size == 0:
+            return 0.0
+        return float((src.source_density(self.scene, *self.x, t) * self.dx).sum())
+
+    def load(self, t) -> np.ndarray:
+        if self.elements.size == 0:
+            return np.zeros(self.N)
+        qdx = src.source_density(self.scene, *self.x, t) * self.dx   # (nel_active, nq)
+        local = qdx @ self.phi.T                                      # (nel_active, Nbfun)
+        return np.bincount(self.dofs.T.ravel(), weights=local.ravel(), minlength=self.N)
+
+
+# ---------------------------------------------------------------------------------------------
+# The solve
+
+def _conductivity(scene, x):
+    mat = scene.material
+    if mat.k_contrast > 0:
+        return np.where(x[0] > mat.contrast_x, mat.k_contrast, mat.k)
+    return np.full(x[0].shape, mat.k)
+
+
+def _step_plan(scene, dt_req):
+    """Output times and, per output interval, (n steps, dt)."""
+    times = np.array([scene.time_of_tau(tau) for tau in scene.output_taus])
+    edges = np.concatenate([[0.0], times])
+    plan = []
+    for delta in np.diff(edges):
+        n = max(1, int(np.ceil(delta / dt_req * (1 - 1e-9))))
+        plan.append((n, delta / n))
+    return times, plan
+
+
+def solve(scene, *, order: int = 2, level: int = 0, dt: float | None = None,
+          probe_points=None, mesh_params=None, fem_mesh=None,
+          linear_solver: str = "auto") -> FemResult:
+    """Solve the scene to its last output time; see the module docstring for the method.
+
+    order: 1 or 2 (default 2: on the default mesh P2 gives an eq. 10 surface error of 0.12 % at
+    tau = 1 against 3.5 % for P1, at ~8x the cost, see the package report).  level: mesh level,
+    element sizes x 2**(-level/2).  dt [s] defaults to tau 0.02.  probe_points: (3, n) or (n, 3)
+    [m], sampled at every output time into ``probe_values`` (n_times, n).
+    A prebuilt ``fem_mesh`` (from :func:`reference_fem.mesh.build_mesh`) skips meshing.
+    ``linear_solver``: "auto", "lu", "cg" or "petsc" (see :mod:`reference_fem.linsolve`)."""
+    if order not in _ELEMENTS:
+        raise ValueError(f"element order must be 1 or 2, got {order!r}")
+    las = scene.laser
+    if las.enabled and not np.allclose(np.asarray(las.direction) / np.linalg.norm(las.direction),
+                                       (0.0, 0.0, -1.0)):
+        raise ValueError("reference_fem supports a beam along -z only (laser.direction)")
+    dt_req = float(dt) if dt is not None else scene.time_of_tau(DEFAULT_DT_TAU)
+    if not dt_req > 0:
+        raise ValueError(f"dt must be > 0, got {dt!r}")
+    t0 = time.perf_counter()
+    fm = fem_mesh if fem_mesh is not None else build_mesh(scene, level, mesh_params)
+    mesh = fm.mesh
+    element = _ELEMENTS[order]()
+    basis = Basis(mesh, element)
+    t_setup = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    rho_cp = scene.material.rho * scene.material.cp
+
+    @BilinearForm
+    def stiffness(u, v, w):
+        return _conductivity(scene, w.x) * dot(grad(u), grad(v))
+
+    @BilinearForm
+    def mass(u, v, w):
+        return rho_cp * u * v
+
+    K = asm(stiffness, basis).tocsr()
+    M = asm(mass, basis).tocsr()
+    mvec = np.asarray(M.sum(axis=0)).ravel()              # stored energy = mvec @ T
+    source = SourceOperator(scene, mesh, element, _SOURCE_ORDER[order])
+    names = list(scene.boundary.dirichlet)
+    missing = [n for n in names if n not in (mesh.boundaries or {})]
+    if missing:
+        raise ValueError(f"mesh has no boundary named {missing}")
+    D = basis.get_dofs(set(names)).all() if names else np.zeros(0, dtype=np.int64)
+    I = np.setdiff1d(np.arange(basis.N), D)
+    if I.size == 0:
+        raise ValueError("every dof is a Dirichlet dof")
+    T = np.zeros(basis.N)
+    T[D] = scene.boundary.temperature
+    P = info = None
+    if probe_points is not None:
+        P, info = probe_matrix(basis, probe_points)
+    times, plan = _step_plan(scene, dt_req)
+    linear_solver = linsolve.choose(linear_solver, I.size)
+    factors = {}
+
+    def system(h):
+        key = float(f"{h:.9e}")      # intervals equal up to round-off share one factorisation
+        if key not in factors:
+            A = (M + 0.5 * h * K).tocsr()
+            B = (M - 0.5 * h * K).tocsr()
+            lin = linsolve.InteriorSolver(A[I][:, I], linear_solver)
+            factors[key] = (h, lin, B, A[I][:, D], A[D], B[D])
+        return factors[key]
+
+    system(plan[0][1])
+    t_assemble = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    static = scene.velocity == 0.0
+    f_static = source.load(0.0) if static else None
+    gx = 0.5 / np.sqrt(3.0)
+
+    def mean_load(ta, tb):
+        if static:
+            return f_static
+        tm, hh = 0.5 * (ta + tb), tb - ta
+        return 0.5 * (source.load(tm - gx * hh) + source.load(tm + gx * hh))
+
+    deposited = boundary = 0.0
+    S0 = float(mvec @ T)
+    MD = M[D]
+    values, t_now, steps = [], 0.0, 0
+    for (n_steps, h_plan), t_out in zip(plan, times):
+        h, lin, B, AID, AD, BD = system(h_plan)
+        TD = T[D]
+        for _ in range(n_steps):
+            if steps == 0:                       # Rannacher start: two BE half steps
+                sub = [(0.5 * h, "be"), (0.5 * h, "be")]
+            else:
+                sub = [(h, "cn")]
+            for hs, kind in sub:
+                f = mean_load(t_now, t_now + hs)
+                if kind == "be":
+                    rhs = M @ T + hs * f
+                    lhs_D = MD @ T
+                else:
+                    rhs = B @ T + hs * f
+                    lhs_D = BD @ T
+                T_new = T.copy()
+                T_new[I] = lin.solve(rhs[I] - AID @ TD, T[I])
+                residual_D = AD @ T_new - lhs_D - hs * f[D]
+                deposited += hs * float(f.sum())
+                boundary -= float(residual_D.sum())
+                T = T_new
+                t_now += hs
+                steps += 1
+        t_now = float(t_out)                     # no drift from summing steps
+        if P is not None:
+            values.append(P @ T)
+    t_solve = time.perf_counter() - t0
+    iterations = sum(entry[1].iterations for entry in factors.values())
+    for entry in factors.values():
+        entry[1].close()
+
+    stored = float(mvec @ T) - S0
+    absorbed = src.absorbed_energy(scene, float(times[-1]))
+    p_dep, p_abs = source.total(0.0), src.absorbed_power(scene, 0.0)
+    rel = lambda a, b: (a - b) / b if b != 0 else None   # noqa: E731
+    energy = {
+        "deposited_J": deposited, "absorbed_J": absorbed, "stored_J": stored, "boundary_J": boundary,
+        # relative to the largest of the three, so a run without a laser (heated walls) is
+        # audited too
+        "relative_imbalance": (deposited - stored - boundary) / scale if (
+            scale := max(abs(deposited), abs(stored), abs(boundary))) else 0.0,
+        "deposited_vs_absorbed": rel(deposited, absorbed),
+        "deposited_power_W_t0": p_dep, "absorbed_power_W_t0": p_abs,
+        "deposited_vs_absorbed_power_t0": rel(p_dep, p_abs),
+    }
+    summary = {
+        "element_order": order, "level": fm.level, "mesh_size_min": fm.h_min, "mesh_size_max": fm.h_max,
+        "mesh_volume_m3": fm.volume, "exact_volume_m3": fm.exact_volume,
+        "dofs": int(basis.N), "dirichlet_dofs": int(D.size), "elements": int(mesh.t.shape[1]),
+        "nodes": fm.info["nodes"], "curved_geometry": fm.info.get("curved", False),
+        "dt": plan[0][1], "dt_tau": scene.tau_of_time(plan[0][1]),
+        "steps": steps, "factorisations": len(factors), "linear_solver": linear_solver,
+        "linear_iterations": iterations,
+        "time_scheme": "crank-nicolson, 2 backward-euler half steps at start",
+        "timings_s": {"setup": t_setup, "assemble": t_assemble, "solve": t_solve,
+                      "total": t_setup + t_assemble + t_solve},
+        "energy": energy, "probes": info,
+    }
+    pv = np.array(values) if values else np.zeros((len(times), 0))
+    return FemResult(taus=np.array(scene.output_taus), times=times, probe_values=pv, summary=summary,
+                     mesh=mesh, basis=basis, T_final=T,
+                     probe_points=None if probe_points is None else as_points(probe_points),
+                     extra={"fem_mesh": fm})
