@@ -16,7 +16,12 @@ line ``@@ {json}`` on stdout (rank 0).  Commands ("op"):
 * ``pysph_init`` ``integrator`` / ``pysph`` ``steps`` ``integrator`` (1 rank): PySPH on the same
   particles (benchmarks.pysph_engine), integrator "default" or "static";
 * ``compare``: the engines' temperatures against the TS one (each must have taken the same steps);
+* ``triad`` ``n``: the STREAM-style triad (benchmarks.bandwidth) on all ranks at once;
+* ``reset``: every engine back to T = 0, t = 0;  ``save_T`` ``path``: the TS temperatures (row
+  order) to a .npy file;  ``size_info``: particle counts;
 * ``mem``: peak and current resident memory per rank;  ``quit``.
+
+``--no-build`` starts without building the case (for ``setup`` timings only).
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ from sphpetsc.geometry import build_particles  # noqa: E402
 from sphpetsc.partition import make_layout  # noqa: E402
 from sphpetsc.scene import load_scene  # noqa: E402
 from sphpetsc.solver import _petsc_matrix  # noqa: E402
-from sphpetsc.stepping import Stepper, stability_bound  # noqa: E402
+from sphpetsc.stepping import Stepper, StepState, stability_bound  # noqa: E402
 
 
 def memory_kib() -> dict:
@@ -97,6 +102,8 @@ class Case:
         return {"rows": self.n, "wall_particles": int(self.particles.n - self.particles.n_solid),
                 "nnz": self.nnz, "nnz_per_row": self.nnz / self.n, "pairs": self.pairs,
                 "dt_stable": self.bound.dt_stable, "ranks": self.comm.size,
+                "moving_source": bool(self.scene.has_laser and self.problem.beam is not None
+                                      and self.problem.beam.moving),
                 "lattice": list(self.scene.lattice_shape), "h_ratio": self.scene.sph.h_ratio}
 
 
@@ -137,48 +144,59 @@ class Worker:
     def __init__(self, args, comm):
         self.args, self.comm = args, comm
         self.scene = load_scene(args.case, args.set)
-        self.case = Case(self.scene, comm, keep_csr=comm.size == 1)
+        self.case = None
+        self.steps = {"ts": 0, "scipy": 0}
+        self.T_scipy = None
+        self.pysph = {}
+        self._triad = None
+        if args.no_build:
+            return
+        self.case = Case(self.scene, comm, keep_csr=comm.size == 1 and not args.no_scipy)
         dt = self.scene.run.dt
         if dt == "auto" or dt > self.case.bound.dt_stable:
             dt = 0.9 * self.case.bound.dt_stable
         self.dt = float(dt)
         self.stepper = make_stepper(self.case, self.dt)
-        self.steps = {"ts": 0, "scipy": 0}
-        self.T_scipy = None
-        self.pysph = {}
         self.y = self.case.mat.createVecLeft()
 
     # -- engines ---------------------------------------------------------------------------
     def op_ts(self, steps):
         ts = self.stepper.ts
         self.comm.Barrier()
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         ts.setMaxSteps(ts.getStepNumber() + steps)
         ts.solve(self.stepper.u)
+        c1, t1 = time.process_time(), time.perf_counter()
         self.comm.Barrier()
         dt = time.perf_counter() - t0
         reason = ts.getConvergedReason()
         if self.stepper.failure is not None or reason != PETSc.TS.ConvergedReason.CONVERGED_ITS:
             raise RuntimeError(f"TS stopped early: reason {reason}, {self.stepper.failure}")
         self.steps["ts"] += steps
-        return {"time_s": dt, "per_step_s": dt / steps, "steps": steps}
+        return {"time_s": dt, "per_step_s": dt / steps, "steps": steps, **self._cpu(c1 - c0, t1 - t0)}
+
+    def _cpu(self, cpu, wall):
+        """Share of a core each rank had while timed (MPI waits spin, so ~1 unless descheduled)."""
+        f = cpu / wall if wall > 0 else 1.0
+        return {"cpu_fraction_min": self.comm.allreduce(f, op=MPI.MIN)}
 
     def op_mult(self, n):
         x, y, mat = self.stepper.u, self.y, self.case.mat
         self.comm.Barrier()
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         for _ in range(n):
             mat.mult(x, y)
+        c1, t1 = time.process_time(), time.perf_counter()
         self.comm.Barrier()
         dt = time.perf_counter() - t0
-        return {"time_s": dt, "per_mult_s": dt / n, "n": n}
+        return {"time_s": dt, "per_mult_s": dt / n, "n": n, **self._cpu(c1 - c0, t1 - t0)}
 
     def _q(self):
         return self.stepper.q.getArray(readonly=True).copy()
 
     def op_scipy(self, steps):
-        if self.comm.size != 1:
-            raise RuntimeError("the scipy loop runs on 1 rank")
+        if self.case.csr is None:
+            raise RuntimeError("the scipy loop needs 1 rank and no --no-scipy")
         A, dt = self.case.csr, self.dt
         if self.T_scipy is None:
             self.T_scipy = np.zeros(self.case.n)
@@ -229,6 +247,51 @@ class Worker:
                 np.max(np.abs(Tp[sel] - T[sel]) / np.abs(T[sel])))
         return out
 
+    def op_triad(self, n, repeats=1):
+        """The blocked numpy triad on every rank at once (benchmarks.bandwidth); bandwidth of all
+        ranks together = bytes moved by all / the slowest rank's time, best of ``repeats``."""
+        from .bandwidth import Triad
+        if self._triad is None or self._triad.n != n:
+            self._triad = None
+            self._triad = Triad(n)
+            self._triad.blocked()
+        best, frac = math.inf, 1.0
+        for _ in range(repeats):
+            self.comm.Barrier()
+            c0 = time.process_time()
+            t_own = self._triad.blocked()
+            frac = min(frac, (time.process_time() - c0) / t_own)
+            t = self.comm.allreduce(t_own, op=MPI.MAX)
+            best = min(best, t)
+        return {"GBps": self.comm.size * self._triad.bytes / best / 1e9, "time_s": best,
+                "processes": self.comm.size, "cpu_fraction_min": self.comm.allreduce(frac, op=MPI.MIN)}
+
+    def op_reset(self):
+        """Every engine back to T = 0 at t = 0 (for an agreement check after timing rounds)."""
+        st = self.stepper
+        st.u.set(0.0)
+        st.ts.setTime(0.0)
+        st.ts.setStepNumber(0)
+        st.state = StepState(source_power=st.state.source_power)   # the static source stays set
+        st.failure = None
+        st.start(st.u)
+        self.steps = {k: 0 for k in self.steps}
+        self.T_scipy = None
+        for eng in self.pysph.values():
+            eng.reset()
+        return {}
+
+    def op_save_T(self, path):
+        """The TS temperatures, all rows in row order (the same on any rank count), to path.npy."""
+        parts = self.comm.gather(self.stepper.u.getArray(readonly=True).copy(), root=0)
+        if self.comm.rank == 0:
+            np.save(path, np.concatenate(parts))
+        return {"steps": self.steps["ts"]}
+
+    def op_size_info(self):
+        p = build_particles(self.scene)
+        return {"rows": int(p.n_solid), "wall_particles": int(p.n - p.n_solid)}
+
     def op_setup(self):
         case = Case(self.scene, self.comm, keep_csr=False)
         t = dict(case.timings)
@@ -240,14 +303,35 @@ class Worker:
         return {"per_rank": self.comm.gather(memory_kib(), root=0)}
 
     def op_info(self):
+        if self.case is None:
+            return {"ranks": self.comm.size, "built": False}
         return {**self.case.info(), "dt": self.dt, "setup_timings_s": self.case.timings,
                 "steps": dict(self.steps)}
+
+
+def _next_command(comm):
+    """Rank 0 reads a line; the others wait for it without spinning (MPICH busy-polls in a
+    blocking bcast, which would steal a core from whatever is being timed meanwhile)."""
+    flag = np.zeros(1, dtype=np.int64)
+    if comm.rank == 0:
+        line = sys.stdin.readline()
+        flag[0] = 1
+        if comm.size > 1:
+            comm.Ibcast(flag, root=0).Wait()
+    else:
+        line = None
+        req = comm.Ibcast(flag, root=0)
+        while not req.Test():
+            time.sleep(0.002)
+    return comm.bcast(line, root=0) if comm.size > 1 else line
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--case", default="static-cuboid")
     ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--no-build", action="store_true")
+    ap.add_argument("--no-scipy", action="store_true", help="do not keep the scipy copy of A")
     args = ap.parse_args(argv)
     comm = MPI.COMM_WORLD
     rank = comm.rank
@@ -264,8 +348,7 @@ def main(argv=None):
         reply({"ok": False, "op": "ready", "error": f"{type(exc).__name__}: {exc}"})
         raise
     while True:
-        line = sys.stdin.readline() if rank == 0 else None
-        line = comm.bcast(line, root=0)
+        line = _next_command(comm)
         if not line:
             break
         cmd = json.loads(line)

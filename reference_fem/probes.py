@@ -110,7 +110,7 @@ def probe_matrix(basis, points, *, k: int = 16, chunk: int = 20000):
         cells[sl], ref[:, sl] = c, lam[1:]
     moved = basis.mapping.F(ref[:, :, None], tind=cells)[:, :, 0]
     shift = np.linalg.norm(moved - pts, axis=0)
-    phis = np.array([basis.elem.gbasis(basis.mapping, ref[:, :, None], i, tind=cells)[0].value[:, 0]
+    phis = np.array([np.asarray(basis.elem.gbasis(basis.mapping, ref[:, :, None], i, tind=cells)[0])[:, 0]
                      for i in range(basis.Nbfun)])
     rows = np.tile(np.arange(n), basis.Nbfun)
     P = sp.coo_matrix((phis.ravel(), (rows, basis.element_dofs[:, cells].ravel())),

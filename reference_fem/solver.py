@@ -79,7 +79,7 @@ class SourceOperator:
     def __init__(self, scene, mesh, element, intorder):
         self.scene = scene
         qb = Basis(mesh, element, intorder=intorder)
-        x = qb.global_coordinates().value                     # (3, nel, nq)
+        x = np.asarray(qb.global_coordinates())               # (3, nel, nq)
         dx = qb.dx                                            # (nel, nq)
         las = scene.laser
         keep = np.zeros(mesh.t.shape[1], dtype=bool)
