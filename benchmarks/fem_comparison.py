@@ -1,0 +1,70 @@
+"""SPH against the scikit-fem reference through ``python -m sphpetsc compare``: the beam-centre
+difference at tau = 1 and the eq. 10-form differences, for the static cuboid and the hemisphere
+(51-per-side-equivalent spacing: 61 per side on its 12 w0 base), per surface treatment.
+
+    python -m benchmarks.fem_comparison
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .common import MPIEXEC, ROOT, record
+
+RUNS = [
+    ("static-cuboid", "plain (paper defaults)", []),
+    ("static-cuboid", "mirror + fourth_order, h 1.5", ["sph.surface_treatment='mirror'", "sph.laplacian='fourth_order'",
+                                                       "sph.h_ratio=1.5"]),
+    ("hemisphere", "none, h 1.5", ["particles.per_side=61", "sph.h_ratio=1.5"]),
+    ("hemisphere", "corrected, h 1.5", ["particles.per_side=61", "sph.h_ratio=1.5", "sph.surface_treatment='corrected'"]),
+    ("hemisphere", "none + fourth_order, h 1.5", ["particles.per_side=61", "sph.h_ratio=1.5",
+                                                  "sph.laplacian='fourth_order'"]),
+    ("hemisphere", "corrected + fourth_order, h 1.5", ["particles.per_side=61", "sph.h_ratio=1.5",
+                                                       "sph.surface_treatment='corrected'", "sph.laplacian='fourth_order'"]),
+]
+
+
+def main(argv=None):
+    res = []
+    for case, label, over in RUNS:
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [str(MPIEXEC), "-n", "2", sys.executable, "-m", "sphpetsc", "compare", case, "--out", tmp, "--quiet",
+                   "--set", "run.end_tau=1"]
+            for o in over:
+                cmd += ["--set", o]
+            t0 = time.perf_counter()
+            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+            wall = time.perf_counter() - t0
+            if proc.returncode:
+                raise RuntimeError(proc.stderr[-2000:])
+            c = json.loads((Path(tmp) / "comparison.json").read_text())
+        last = c["by_tau"][-1]
+        res.append({"case": case, "label": label, "overrides": over, "wall_s": wall, "tau": last["tau"],
+                    "centre_sph": last["centre_sph"], "centre_fem": last["centre_fem"],
+                    "centre_difference_pct": last["centre_difference_pct"],
+                    "sph_vs_fem_surface": last["sph_vs_fem_surface"], "sph_vs_fem_axis": last["sph_vs_fem_axis"],
+                    "sph_vs_analytic": last.get("sph_vs_analytic"), "fem_vs_analytic": last.get("fem_vs_analytic"),
+                    "methods": c["methods"]})
+        print(f"  {case} {label}: centre diff {last['centre_difference_pct']:+.2f} %, wall {wall:.0f} s", flush=True)
+    lines = ["# SPH vs FEM (P2, default mesh) at tau = 1, `python -m sphpetsc compare` on 2 ranks", "",
+             "| case | SPH settings | particles | FEM dofs | centre SPH [K] | centre FEM [K] | centre diff [%] | "
+             "surface diff [%] | SPH vs anl [%] | FEM vs anl [%] | compare wall [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in res:
+        def f(v):
+            return "-" if v is None else f"{v:.2f}"
+        lines.append(f"| {r['case']} | {r['label']} | {r['methods']['sph']['size']} | {r['methods']['fem']['size']} | "
+                     f"{r['centre_sph']:.1f} | {r['centre_fem']:.1f} | {r['centre_difference_pct']:+.2f} | "
+                     f"{r['sph_vs_fem_surface']:.2f} | {f(r['sph_vs_analytic'])} | {f(r['fem_vs_analytic'])} | "
+                     f"{r['wall_s']:.0f} |")
+    lines += ["", "Centre = the top particle on the beam axis (FEM evaluated there).", ""]
+    record("fem_comparison", {"runs": res}, "\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
