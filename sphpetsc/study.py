@@ -28,23 +28,23 @@ def _configs(quick: bool):
     """(label, module, case, overrides, petsc args, ranks)."""
     out = []
     end = "run.end_tau=1.0" if quick else "run.end_tau=4.0"
-    sizes = (11, 15, 21) if quick else (21, 31, 41, 51, 61, 71)
-    variants = [("none", "standard", 2.5), ("mirror", "standard", 1.5), ("mirror", "fourth_order", 1.5)]
-    if not quick:
-        variants += [("none", "standard", 1.5), ("mirror", "standard", 2.5)]
+    sizes = (11, 15, 21) if quick else (21, 31, 41, 51, 61)
+    variants = [("none", "standard", 2.5), ("mirror", "standard", 1.5), ("corrected", "fourth_order", 1.5)]
     for n in sizes:
         for treat, lap, h in variants:
+            if not quick and h > 2 and n > 51:
+                continue                       # the plain wide kernel at 61+: minutes, no news
             over = [f"particles.per_side={n}", f"sph.h_ratio={h}", f"sph.surface_treatment='{treat}'",
                     f"sph.laplacian='{lap}'", end]
             label = f"SPH {n}/side h{h} {treat}{'+4th' if lap == 'fourth_order' else ''}"
             out.append((label + " euler", "sphpetsc", "static-cuboid", over, [], 1))
-            if not quick and n in (31, 51) and treat == "mirror" and lap == "fourth_order":
+            if not quick and n in (31, 51) and lap == "fourth_order":
                 out.append((label + " euler 2 ranks", "sphpetsc", "static-cuboid", over, [], 2))
                 out.append((label + " euler dt=auto", "sphpetsc", "static-cuboid", over + ["run.dt='auto'"], [], 1))
                 for ts, factor in (("beuler", 10), ("cn", 10), ("bdf", 20)):
                     out.append((label + f" {ts} dt={factor}x", "sphpetsc", "static-cuboid", over,
                                 ["-ts_type", ts, "-ts_time_step", f"{5e-7 * factor:g}", "-ts_adapt_type", "none"], 1))
-            if not quick and n in (31, 51) and treat == "mirror" and lap == "fourth_order":
+            if not quick and n in (31, 51) and lap == "fourth_order":
                 mv = over[:-1] + ["laser.nu=7.5", "run.end_tau=1.0"]
                 out.append((label + " moving nu=7.5", "sphpetsc", "moving-cuboid", mv, [], 2))
     for order, levels in ((1, (0, 1) if quick else (0, 1, 2)), (2, () if quick else (0, 1))):
@@ -101,7 +101,9 @@ def accuracy_cost(out_dir: Path, quick: bool, log=print) -> dict:
                "size": summary.get("particles") or summary.get("dofs")}
         records.append(rec)
         log(f"  {label}: error max {rec['error_max']}, tau=1 {rec['error_tau1']}, cost {rec['cost_s']:.2f} s")
-    good = [r for r in records if "failed" not in r and r["error_max"] is not None]
+    # the front and the targets are over the static cuboid; the moving case is reported beside it
+    good = [r for r in records if "failed" not in r and r["error_max"] is not None
+            and r["case"] == "static-cuboid"]
     pts = [(r["cost_s"], r["error_max"]) for r in good]
     front = [good[i]["label"] for i in pareto(pts)]
     for r in good:
