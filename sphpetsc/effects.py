@@ -81,8 +81,11 @@ class SurfaceDetection(Effect):
         s, parts = p.scene, p.particles
         p.local_ids = local_particles(parts, p.layout, SUPPORT * s.h)
         ids = p.local_ids
+        sp = s.surface
+        params = surface.SurfaceParameters(threshold=sp.threshold, scan_factor=sp.scan_factor,
+                                           angle=np.radians(sp.scan_angle_deg), idw_radius=sp.idw_radius)
         rows = surface.detect(parts.x[ids], parts.volume[ids], ~parts.wall[ids], p.layout.n_local, h=s.h,
-                              dx=parts.dx, kernel=s.sph.kernel)
+                              dx=parts.dx, kernel=s.sph.kernel, params=params)
         p.surface_flag, p.surface_normal = rows.flag, rows.normal
         gathered = p.comm.allgather((p.owned[rows.flag], rows.normal[rows.flag]))
         sid = np.concatenate([g[0] for g in gathered])
@@ -160,7 +163,8 @@ class DetectedDepth(Effect):
         n_solid = parts.n_solid
         entries = surface.entry_points(parts.x[sid], snormal, parts.x[:n_solid],
                                        s.laser.direction, parts.dx)
-        p.depth = surface.entry_depth(parts.x[p.owned], entries, s.laser.direction, parts.dx)
+        p.depth = surface.entry_depth(parts.x[p.owned], entries, s.laser.direction, parts.dx,
+                                      idw_radius=s.surface.idw_radius)
         d, e1, e2 = surface.beam_frame(s.laser.direction)
         cell = parts.cell[:n_solid]
         p.lateral_all = np.column_stack([cell @ e1, cell @ e2])

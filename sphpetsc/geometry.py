@@ -87,6 +87,17 @@ def _wall_cells(scene: Scene):
     return ijk[~inside]
 
 
+def base_top(scene: Scene) -> float:
+    """z of the top face of the body's flat part: 0 for the cuboid; for the hemisphere the lattice
+    is aligned with the apex (cell faces at z = 0, -dx, ...), so the base's top face is the first
+    cell face at or below the sphere's equator z = -R (within half a cell of it)."""
+    if scene.geometry.shape == "cuboid":
+        return 0.0
+    dx = scene.dx
+    k0 = math.floor(scene.geometry.radius / dx - 0.5) + 1      # first layer centred below -R
+    return -k0 * dx
+
+
 def _material(scene: Scene, x):
     m = scene.material
     n = x.shape[0]
@@ -104,11 +115,14 @@ def build_particles(scene: Scene) -> Particles:
         solid = _centres(_cuboid_cells(scene), scene, z_top)
         walls = _centres(_wall_cells(scene), scene, z_top)
     else:
+        # The lattice is aligned with the apex (its top cell face at z = 0, the body's top), so
+        # the beam enters a cell face at the apex; the dome's cells are those whose centres lie
+        # inside the sphere above the base.
         radius = scene.geometry.radius
-        z_top = -radius                                   # the base's top face
+        z_top = base_top(scene)
         base = _centres(_cuboid_cells(scene), scene, z_top)
         nx, ny, _ = scene.lattice_shape
-        n_up = int(math.ceil(radius / dx)) + 1
+        n_up = int(round(-z_top / dx))
         i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(1, n_up + 1), indexing="ij")
         dome = _centres(np.column_stack([i.ravel(), j.ravel(), -k.ravel()]), scene, z_top)
         r2 = dome[:, 0] ** 2 + dome[:, 1] ** 2 + (dome[:, 2] + radius) ** 2
@@ -139,7 +153,7 @@ def free_planes(scene):
     if scene.geometry.shape == "cuboid":
         top, zmax = 0.0, None
     else:
-        top, zmax = -scene.geometry.radius, -scene.geometry.radius
+        top = zmax = base_top(scene)
     planes = {"xmin": (0, -lx / 2, zmax), "xmax": (0, lx / 2, zmax), "ymin": (1, -ly / 2, zmax),
               "ymax": (1, ly / 2, zmax), "zmin": (2, top - lz, None)}
     if scene.geometry.shape == "cuboid":

@@ -108,6 +108,16 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # in total; in depth both are the cell integral.
         "deposition": ("str", "point", _choice("point", "cell")),
     },
+    "surface": {
+        # Marrone et al. (2010) detection (SPEC section 5) and the beam-entry depth
+        "threshold": ("float", 0.75, _range(0.05, 1.0)),    # lambda below which a particle is a candidate
+        "scan_factor": ("float", 1.33, _range(0.5, 3.0)),   # H = scan_factor * dx
+        "scan_angle_deg": ("float", 45.0, _range(5.0, 89.0)),
+        # Lateral reach of the entry-surface fit, in dx.  The paper used 3 dx with a plain IDW mean;
+        # the quadratic fit used here needs a wider footprint to average the lattice's staircase:
+        # max |depth error| near the hemisphere's axis 0.29 / 0.13 dx at 3 / 6 dx (37 per side).
+        "idw_radius": ("float", 6.0, _range(1.0, 20.0)),
+    },
     "run": {
         "dt": ("float_or_auto", 5.0e-7, POSITIVE),
         "end_tau": ("float", 4.0, POSITIVE),              # tau = 4 D t / w0^2
@@ -243,6 +253,14 @@ class Laser:
 
 
 @dataclass(frozen=True)
+class Surface:
+    threshold: float
+    scan_factor: float
+    scan_angle_deg: float
+    idw_radius: float
+
+
+@dataclass(frozen=True)
 class Run:
     dt: Any
     end_tau: float
@@ -260,6 +278,7 @@ class Scene:
     boundary: Boundary
     sph: SPH
     laser: Laser
+    surface: Surface
     run: Run
     source: str = ""          # where the scene came from (file path or case name)
 
@@ -332,7 +351,7 @@ class Scene:
 
 
 SECTION_TYPES = {"material": Material, "geometry": Geometry, "particles": Particles,
-                 "boundary": Boundary, "sph": SPH, "laser": Laser, "run": Run}
+                 "boundary": Boundary, "sph": SPH, "laser": Laser, "surface": Surface, "run": Run}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -18,10 +18,13 @@ does not depend on the number of ranks.
 The beam-entry depth: particles are projected onto the plane orthogonal to the beam; the surface
 particles that face the beam (n . d < 0) and are not shadowed (no solid particle in front of them
 within half a spacing of the beam line through them) are the entry points; each particle's depth
-is its own distance along the beam minus the inverse-distance-weighted distance of the entry
-points within ``idw_radius`` (3 dx) in the plane that lie in front of it, plus dx/2 because the
-body's surface is half a cell beyond the surface particles' centres (SPEC 5.5).  A particle with
-no entry point in reach gets NaN: the beam does not reach it.
+is its own distance along the beam minus the entry surface's distance on its beam line, plus dx/2
+because the
+body's surface is half a cell beyond the surface particles' centres (SPEC 5.5).  The entry surface
+is an inverse-distance-weighted quadratic least-squares fit to the entry points within
+``idw_radius`` (6 dx by default) in the plane: the paper's plain IDW mean over 3 dx is biased by
+the surface's curvature and sees a lattice terrace as flat.  A particle with no entry point in
+reach gets NaN: the beam does not reach it.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ class SurfaceParameters:
     threshold: float = 0.75      # lambda below which a particle is a candidate
     scan_factor: float = 1.33    # H = scan_factor * dx
     angle: float = np.pi / 4
-    idw_radius: float = 3.0      # in dx, lateral reach of the depth interpolation
+    idw_radius: float = 6.0      # in dx, lateral reach of the entry-surface fit (scene: surface.idw_radius)
 
 
 @dataclass
@@ -140,7 +143,7 @@ def entry_points(x_surface, normal_surface, x_solid_all, direction, dx):
     return xs[~shadowed]
 
 
-def entry_depth(x, entries, direction, dx, idw_radius=3.0):
+def entry_depth(x, entries, direction, dx, idw_radius=6.0):
     """Depth below the entry surface along the beam for points x; NaN where unreached."""
     d, e1, e2 = beam_frame(direction)
     depth = np.full(x.shape[0], np.nan)

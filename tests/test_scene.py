@@ -34,7 +34,7 @@ def test_overrides_and_tau():
 @pytest.mark.parametrize("override,needle", [
     ("sph.h_ratoi=2", "did you mean 'h_ratio'"),
     ("laser.power=-1", "laser.power"),
-    ("particles.per_side=1", "particles.per_side"),
+    ("particles.per_side=0", "particles.per_side"),
     ("boundary.dirichlet=['top']", "unknown face 'top'"),
     ("sph.kernel='cubic'", "sph.kernel"),
     ("run.dt='fast'", "run.dt"),

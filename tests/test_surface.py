@@ -61,14 +61,13 @@ def test_hemisphere_identical_on_1_2_3_ranks(tmp_path):
     assert s1["energy"]["relative_imbalance"] < 1e-10
     sol = ~f1["wall"]
     assert np.isfinite(f1["depth"][sol]).all()
-    # depth: within a quarter cell of the exact sphere on average near the axis (lattice terraces
-    # limit the worst particle, see the issue note)
+    # depth within a quarter cell of the exact sphere for every particle within 3 w0 of the axis
     R = s1["scene"]["geometry"]["radius"]
     x = f1["x"]
     near = sol & (np.hypot(x[:, 0], x[:, 1]) <= 3e-5)
     zs = -R + np.sqrt(np.maximum(R ** 2 - x[:, 0] ** 2 - x[:, 1] ** 2, 0))
     err = np.abs(f1["depth"] - (zs - x[:, 2]))[near] / s1["dx"]
-    assert err.mean() < 0.25 and err.max() < 0.5
+    assert err.max() < 0.25
     for s, f in res[1:]:
         assert np.array_equal(f["surface"], f1["surface"])
         assert np.allclose(f["normal"], f1["normal"], rtol=0, atol=1e-12)
