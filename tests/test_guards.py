@@ -52,3 +52,17 @@ def test_sigterm_leaves_only_complete_files(tmp_path):
     summary = json.loads((out / "summary.json").read_text())      # complete, parseable
     assert summary["failure"]["cause"] == "interrupted"
     assert summary["end_tau"] < 40
+
+
+@pytest.mark.stability
+def test_dt_auto(tmp_path):
+    out = tmp_path / "auto"
+    run_cli(["static-cuboid", *TINY, "--set", "run.dt='auto'", "--set", "run.end_tau=0.2", "--out", out], check=0)
+    s = read_run(out)[0]
+    assert s["dt"] == pytest.approx(0.9 * s["dt_stable"], rel=1e-12)
+    out = tmp_path / "auto-moving"
+    run_cli(["moving-cuboid", *TINY, "--set", "run.dt='auto'", "--set", "laser.nu=25", "--set", "laser.x0=-1.7e-4",
+             "--set", "run.end_tau=0.2", "--out", out], check=0)
+    s = read_run(out)[0]
+    v = 25 * 4e-7 / 1e-5
+    assert s["dt"] <= 0.1 * 1e-5 / v * (1 + 1e-12) and s["dt"] <= 0.9 * s["dt_stable"] * (1 + 1e-12)
