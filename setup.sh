@@ -19,9 +19,11 @@ run_logged() {
     local what=$1 log=$2; shift 2
     say "$what (log: $log)"
     "$@" >"$log" 2>&1 &
-    local pid=$! start=$SECONDS
+    local pid=$! start=$SECONDS last=$SECONDS
     while kill -0 "$pid" 2>/dev/null; do
-        sleep 30
+        sleep 1
+        (( SECONDS - last >= 30 )) || continue
+        last=$SECONDS
         kill -0 "$pid" 2>/dev/null || break
         say "  ... $what: $(( (SECONDS - start) / 60 )) min $(( (SECONDS - start) % 60 )) s, last: $(tail -c 300 "$log" | tr '\r' '\n' | grep -v '^\s*$' | tail -n 1 | cut -c1-100)"
     done
@@ -72,7 +74,7 @@ if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" != "$PETSC_VERSION $PETSC_OPTIONS" ]; 
     "$PY" -m pip cache remove petsc4py >/dev/null 2>&1 || true
     "$PY" -m pip uninstall -y -q petsc4py petsc >/dev/null 2>&1 || true
 fi
-if ! have "import petsc, sys; sys.exit(petsc.__version__ != '$PETSC_VERSION')"; then
+if ! have "import sys, importlib.metadata as m; sys.exit(m.version('petsc') != '$PETSC_VERSION')"; then
     export PETSC_CONFIGURE_OPTIONS="$PETSC_OPTIONS"
     run_logged "building PETSc $PETSC_VERSION (about 8 min the first time)" "$VENV/petsc-build.log" \
         "$PY" -m pip install -v "petsc==$PETSC_VERSION"

@@ -108,6 +108,18 @@ def load():
     return [round(x, 2) for x in os.getloadavg()]
 
 
+WAITS = []
+
+
+def wait_quiet(max_s: float, label: str, threshold: float = 2.5):
+    """On a shared machine, wait (up to max_s) for the 1-minute load average to drop below
+    ``threshold`` before a timed section; what was waited for is recorded."""
+    t0 = time.perf_counter()
+    while max_s > 0 and os.getloadavg()[0] >= threshold and time.perf_counter() - t0 < max_s:
+        time.sleep(10)
+    WAITS.append({"section": label, "waited_s": round(time.perf_counter() - t0, 1), "load": load()})
+
+
 def fmt(s, scale=1.0, digits=3, unit=""):
     """median [min .. max] of a summary dict."""
     if s is None:
@@ -150,6 +162,8 @@ def step_case(name, spec, cfg, workers_keep=None):
     }
     if not moving:
         engines["scipy_step_s"] = (lambda: w("scipy", steps=n_sp), "per_step_s")
+        w("lexmult", n=1)                                  # builds the renumbered copy
+        engines["mult_lex_s"] = (lambda: w("lexmult", n=n_mult), "per_mult_s")
     res, cpu = rounds(engines, cfg["repeats"])
     k = cfg["agreement_steps"]
     cmp_ = {"T_max": None}
@@ -176,7 +190,7 @@ def step_case(name, spec, cfg, workers_keep=None):
     out["bound_s"] = bound
     out["bound_s_per_round"] = summary(nbytes / (bw * 1e9))
     # ratio of medians, and the spread of the per-round ratios (each round's step / its bound)
-    for key in [k2 for k2 in ("ts_step_s", "mult_s", "scipy_step_s") if k2 in res]:
+    for key in [k2 for k2 in ("ts_step_s", "mult_s", "scipy_step_s", "mult_lex_s") if k2 in res]:
         per_round = np.array(res[key]) / (nbytes / (bw * 1e9))
         out[key[:-2] + "_over_bound"] = {
             "median_ratio": out[key]["median"] / bound, **{
@@ -477,21 +491,24 @@ def table(res, quick) -> str:
           "Bound = bytes of a full AIJ MatMult (12 per stored entry + 4 per row + 8 N read + 8 N write) / "
           "the 1-process triad bandwidth measured in the same rounds. TS step = `ts.solve` over many steps "
           "(RHS MatMult + source AXPY, pre/post-step hooks and guards) / steps.", "",
-          "| case | rows | stored entries | MB per MatMult | triad GB/s | bound ms | TS step ms | TS / bound | bare MatMult ms | MatMult / bound | scipy loop ms | scipy / TS | TS vs scipy max rel diff |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| case | rows | stored entries | MB per MatMult | triad GB/s | bound ms | TS step ms | TS / bound | bare MatMult ms | MatMult / bound | MatMult, lexicographic order: ms (/ bound) | scipy loop ms | scipy / TS | TS vs scipy max rel diff |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, c in res["step_vs_bound"].items():
         if c.get("moving_source"):
             L.append(f"| {name} (moving beam) | {c['rows']} | {c['nnz']} | {c['matmult_bytes'] / 1e6:.1f} | {fmt(c['triad_GBps'])} | "
                      f"{c['bound_s'] * 1e3:.3g} | {fmt(c['ts_step_s'], 1e3)} | {c['ts_step_over_bound']['median_ratio']:.3f} "
                      f"[{c['ts_step_over_bound']['min']:.3f} .. {c['ts_step_over_bound']['max']:.3f}] | "
-                     f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | - | - | - |")
+                     f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | - | - | - | - |")
             continue
         L.append(f"| {name} | {c['rows']} | {c['nnz']} | {c['matmult_bytes'] / 1e6:.1f} | {fmt(c['triad_GBps'])} | "
                  f"{c['bound_s'] * 1e3:.3g} | {fmt(c['ts_step_s'], 1e3)} | {c['ts_step_over_bound']['median_ratio']:.3f} "
                  f"[{c['ts_step_over_bound']['min']:.3f} .. {c['ts_step_over_bound']['max']:.3f}] | "
-                 f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | {fmt(c['scipy_step_s'], 1e3)} | "
+                 f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | "
+                 f"{fmt(c['mult_lex_s'], 1e3)} ({c['mult_lex_over_bound']['median_ratio']:.3f}) | {fmt(c['scipy_step_s'], 1e3)} | "
                  f"{c['scipy_over_ts']:.2f} | {c['agreement']['ts_vs_scipy_max_rel_diff']:.1e} |")
-    L += ["", "TS / bound: ratio of the medians [min .. max of the per-round ratios]. Least share of a core "
+    L += ["", "TS / bound: ratio of the medians [min .. max of the per-round ratios]. 'Lexicographic order': "
+          "the same operator renumbered with x slowest and z fastest (sphpetsc uses the Morton curve), "
+          "for the locality of the x reads. Least share of a core "
           "that the worker had during a timed segment (1 = never descheduled; the machine is shared): "
           + ", ".join(f"{n}: {min(v for v in c['least_cpu_share'].values() if v is not None):.2f}"
                       for n, c in res["step_vs_bound"].items()) + ".", ""]
@@ -577,6 +594,9 @@ def main(argv=None) -> int:
     ap.add_argument("--results", type=Path, default=RESULTS, help="folder for performance[_quick].json/.md")
     ap.add_argument("--no-pysph", action="store_true", help="skip the PySPH comparison")
     ap.add_argument("--skip-1e6", action="store_true", help="full mode without the 1e6-particle cases")
+    ap.add_argument("--wait-quiet", type=float, default=None, metavar="SECONDS",
+                    help="before each timed section wait up to SECONDS for the load average to drop "
+                         "below 2.5 (default 240 in full mode, 0 in quick mode)")
     ap.add_argument("--only", default="", help="comma-separated sections: bandwidth,step,pysph,setup,ranks,run")
     args = ap.parse_args(argv)
     cfg = dict(QUICK if args.quick else FULL)
@@ -587,8 +607,13 @@ def main(argv=None) -> int:
         cfg["run_1e6"] = None
     only = set(filter(None, args.only.split(",")))
 
+    quiet = args.wait_quiet if args.wait_quiet is not None else (0 if args.quick else 240)
+
     def want(s):
-        return not only or s in only
+        ok = not only or s in only
+        if ok:
+            wait_quiet(quiet, s)
+        return ok
     t_start = time.perf_counter()
     res = {"mode": "quick" if args.quick else "full", "load_average_at_start": load(),
            "config": {k: v for k, v in cfg.items()}, "machine": machine()}
@@ -611,6 +636,7 @@ def main(argv=None) -> int:
     res["setup"] = section_setup(cfg) if want("setup") else None
     res["run_1e6"] = section_run(cfg) if (want("run") and cfg["run_1e6"]) else None
     res["elapsed_s"] = time.perf_counter() - t_start
+    res["quiet_waits"] = WAITS
     try:
         res["targets"] = targets(res, args.quick)
         text = table(res, args.quick)

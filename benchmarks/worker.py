@@ -16,6 +16,7 @@ line ``@@ {json}`` on stdout (rank 0).  Commands ("op"):
 * ``pysph_init`` ``integrator`` / ``pysph`` ``steps`` ``integrator`` (1 rank): PySPH on the same
   particles (benchmarks.pysph_engine), integrator "default" or "static";
 * ``compare``: the engines' temperatures against the TS one (each must have taken the same steps);
+* ``lexmult`` ``n`` (1 rank): MatMults of the same operator in slab-lexicographic order;
 * ``triad`` ``n``: the STREAM-style triad (benchmarks.bandwidth) on all ranks at once;
 * ``reset``: every engine back to T = 0, t = 0;  ``save_T`` ``path``: the TS temperatures (row
   order) to a .npy file;  ``size_info``: particle counts;
@@ -280,6 +281,32 @@ class Worker:
         for eng in self.pysph.values():
             eng.reset()
         return {}
+
+    def op_lexmult(self, n):
+        """``n`` MatMults of the same operator renumbered slab-lexicographically (x slowest, z
+        fastest) instead of by the Morton curve: how much the ordering's locality costs
+        (1 rank; the permuted copy is built on first use)."""
+        if getattr(self, "_lex", None) is None:
+            if self.case.csr is None:
+                raise RuntimeError("lexmult needs the scipy copy (1 rank, no --no-scipy)")
+            p = self.case.particles
+            cell = p.cell[self.case.layout.order]
+            k = np.rint((cell - cell.min(axis=0)) / p.dx).astype(np.int64)
+            perm = np.lexsort((k[:, 2], k[:, 1], k[:, 0]))
+            B = self.case.csr[perm][:, perm].tocsr()
+            B.sort_indices()
+            N = B.shape[0]
+            self._lex = PETSc.Mat().createAIJ(size=(N, N), comm=self.comm, csr=(
+                B.indptr.astype(PETSc.IntType), B.indices.astype(PETSc.IntType), B.data))
+            self._lex_x, self._lex_y = self._lex.createVecs()
+            self._lex_x.setArray(self.stepper.u.getArray(readonly=True)[perm])
+            del B
+        mat, x, y = self._lex, self._lex_x, self._lex_y
+        c0, t0 = time.process_time(), time.perf_counter()
+        for _ in range(n):
+            mat.mult(x, y)
+        c1, t1 = time.process_time(), time.perf_counter()
+        return {"time_s": t1 - t0, "per_mult_s": (t1 - t0) / n, "n": n, **self._cpu(c1 - c0, t1 - t0)}
 
     def op_save_T(self, path):
         """The TS temperatures, all rows in row order (the same on any rank count), to path.npy."""
