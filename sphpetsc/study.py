@@ -94,8 +94,9 @@ def accuracy_cost(out_dir: Path, quick: bool, log=print) -> dict:
         err = summary.get("error_vs_analytic") or {}
         by_tau = err.get("by_tau", {})
         t = summary.get("timings_s", {})
+        tau1 = next((v for k, v in by_tau.items() if abs(float(k) - 1.0) < 1e-9), None)
         rec = {"label": label, "module": module, "case": case, "overrides": over, "options": extra,
-               "ranks": ranks, "error_tau1": by_tau.get("1"), "error_max": err.get("max"),
+               "ranks": ranks, "error_tau1": tau1, "error_max": err.get("max"),
                "setup_s": t.get("setup"), "solve_s": t.get("solve"),
                "cost_s": (t.get("setup") or 0) + (t.get("solve") or 0), "process_wall_s": wall,
                "size": summary.get("particles") or summary.get("dofs")}
