@@ -161,14 +161,8 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snap
     progress = Progress(scene.end_time, enabled=rank == 0 and sys.stderr.isatty())
     stepper = Stepper(comm=comm, mat=mat, heat_capacity=M, source=source, wall_diag=wall_diag,
                       wall_temperature=t_wall, ts_type=ts_type, dt=dt, explicit_scaled=explicit,
-                      temperature_bound=temperature_bound, progress=progress, boundary_rule=rule)
-    poststep = stepper._poststep
-
-    def guarded_poststep(ts):
-        poststep(ts)
-        if interrupted["flag"]:
-            ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
-    stepper.ts.setPostStep(guarded_poststep)
+                      temperature_bound=temperature_bound, progress=progress, boundary_rule=rule,
+                      should_stop=lambda: interrupted["flag"])
     actual_ts_type = stepper.ts.getType()
 
     # --- rank-0 views for output -------------------------------------------------------------
@@ -198,8 +192,9 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snap
     out_dir = Path(out_dir) if out_dir is not None else None
     failure = None
     t_solve0 = time.perf_counter()
+    total_pairs = comm.allreduce(problem.pairs)
     say(f"[sphpetsc] {scene.name}: {n_solid} particles + {particles.n - n_solid} wall, {size} rank(s), "
-        f"{problem.pairs and comm.allreduce(problem.pairs)} pairs, ts {actual_ts_type}, dt {dt:.3g} s "
+        f"{total_pairs} pairs, ts {actual_ts_type}, dt {dt:.3g} s "
         f"(stable < {bound.dt_stable:.3g} s), to tau {scene.run.end_tau:g}")
     try:
         for k, tau in enumerate(scene.output_taus):
@@ -262,7 +257,7 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snap
         "wall_particles": particles.n - n_solid,
         "dx": particles.dx,
         "h": scene.h,
-        "pairs": comm.allreduce(problem.pairs),
+        "pairs": total_pairs,
         "steps": st.step,
         "dt": dt,
         "dt_stable": bound.dt_stable,

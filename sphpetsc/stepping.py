@@ -141,7 +141,7 @@ class Stepper:
 
     def __init__(self, *, comm, mat, heat_capacity, source, wall_diag, wall_temperature,
                  ts_type, dt, explicit_scaled, temperature_bound, progress=None,
-                 boundary_rule="trapezoid"):
+                 boundary_rule="trapezoid", should_stop=None):
         self.comm = comm
         self.mat = mat                        # A = M^-1 L (explicit) or L (implicit)
         self.M = heat_capacity                # Vec, J/K
@@ -154,6 +154,7 @@ class Stepper:
         self.temperature_bound = temperature_bound   # callable(state) -> K
         self.progress = progress
         self.boundary_rule = boundary_rule
+        self.should_stop = should_stop         # callable: stop after this step (e.g. SIGTERM)
         self.state = StepState()
         self.failure = None
         self._build()
@@ -267,6 +268,8 @@ class Stepper:
             return
         if self.progress is not None:
             self.progress(st)
+        if self.should_stop is not None and self.should_stop():
+            ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
 
     # -- running -------------------------------------------------------------------------
     def start(self, u: PETSc.Vec):
