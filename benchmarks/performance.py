@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import sys
@@ -327,7 +326,6 @@ def section_setup(cfg):
 def section_ranks(cfg, name, overrides, w1=None):
     """The step loop on 1 rank and on 2 ranks, both workers alive, in turns."""
     log(f"1 rank vs 2 ranks: {name}")
-    own1 = w1 is None
     w1 = w1 or Worker(overrides, ranks=1, extra=["--no-scipy"])
     w2 = Worker(overrides, ranks=2)
     try:
@@ -358,8 +356,7 @@ def section_ranks(cfg, name, overrides, w1=None):
             T1, T2 = np.load(f"{tmp}/T1.npy"), np.load(f"{tmp}/T2.npy")
         info = w2.ready
     finally:
-        if own1:
-            w1.close()
+        w1.close()                      # also when handed over by the step section: done with it
         w2.close()
     out = {"case": name, "steps_per_segment": n, "load_average_before_after": [load0, load1],
            "least_cpu_share": cpu}
@@ -421,7 +418,8 @@ def section_run(cfg):
 # ---------------------------------------------------------------------------------------------
 # targets and the table
 
-def targets(res, quick):
+def targets(res, quick, guard=None):
+    guard = GUARD_RATIO if guard is None else guard
     t = []
 
     def add(name, target, measured, met, note=""):
@@ -433,7 +431,7 @@ def targets(res, quick):
                 "source recomputed every step in the pre-step hook")
             continue
         if quick:
-            add(f"quick guard: TS step / bound ({name})", f"<= {GUARD_RATIO}", round(r, 3), r <= GUARD_RATIO)
+            add(f"quick guard: TS step / bound ({name})", f"<= {guard}", round(r, 3), r <= guard)
         else:
             add(f"explicit step on 1 rank / bandwidth bound ({name})", "<= 1.3", round(r, 3), r <= 1.3)
         d = c["agreement"]["ts_vs_scipy_max_rel_diff"]
@@ -452,8 +450,8 @@ def targets(res, quick):
                 e["max_rel_diff"] <= AGREEMENT_TOL)
     elif not quick:
         add("per step vs PySPH", ">= 10x", None, False, p.get("skipped", ""))
-    if not quick:
-        su = res["setup"]
+    su = res.get("setup")
+    if su and not quick:
         big = list(su["sizes"].values())[-1]
         s2 = big["ranks"][2]["setup"]["median"]
         add(f"set-up of {big['particles']} particles on 2 ranks (particles .. assembly)", "< 60 s",
@@ -464,11 +462,11 @@ def targets(res, quick):
         for r in (1, 2):
             g = su["growth_exponent"][r]["setup"]
             add(f"set-up growth exponent, {r} rank(s)", "<= 1.15", round(g, 3), g <= 1.15)
-        run = res.get("run_1e6")
-        if run:
-            m = run["peak_GiB_sum"]["median"]
-            add("peak memory of the 1e6 run, both ranks together", "< 3 GB (2.79 GiB)",
-                round(m * 2 ** 30 / 1e9, 3), m * 2 ** 30 < 3e9, "GB = 1e9 bytes")
+    run = res.get("run_1e6")
+    if run and not quick:
+        m = run["peak_GiB_sum"]["median"]
+        add("peak memory of the 1e6 run, both ranks together", "< 3 GB (2.79 GiB)",
+            round(m * 2 ** 30 / 1e9, 3), m * 2 ** 30 < 3e9, "GB = 1e9 bytes")
     add("suite wall time" + (" (quick)" if quick else ""), "< 120 s" if quick else "-",
         round(res["elapsed_s"], 1), res["elapsed_s"] < 120 if quick else True)
     return t
@@ -596,7 +594,10 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-1e6", action="store_true", help="full mode without the 1e6-particle cases")
     ap.add_argument("--wait-quiet", type=float, default=None, metavar="SECONDS",
                     help="before each timed section wait up to SECONDS for the load average to drop "
-                         "below 2.5 (default 240 in full mode, 0 in quick mode)")
+                         "below 2.5 (1.5 before the sections that time 2 processes at once; "
+                         "default 300 in full mode, 0 in quick mode)")
+    ap.add_argument("--guard-ratio", type=float, default=GUARD_RATIO,
+                    help="quick mode fails above this TS step / bandwidth bound ratio (default 3)")
     ap.add_argument("--only", default="", help="comma-separated sections: bandwidth,step,pysph,setup,ranks,run")
     args = ap.parse_args(argv)
     cfg = dict(QUICK if args.quick else FULL)
@@ -607,42 +608,50 @@ def main(argv=None) -> int:
         cfg["run_1e6"] = None
     only = set(filter(None, args.only.split(",")))
 
-    quiet = args.wait_quiet if args.wait_quiet is not None else (0 if args.quick else 240)
+    quiet = args.wait_quiet if args.wait_quiet is not None else (0 if args.quick else 300)
 
     def want(s):
-        ok = not only or s in only
-        if ok:
-            wait_quiet(quiet, s)
-        return ok
+        return not only or s in only
+
+    def section(label):
+        # the sections that time 2 processes at once need both cores: a stricter threshold
+        two = label in ("bandwidth", "ranks", "setup", "run")
+        wait_quiet(quiet, label, threshold=1.5 if two else 2.5)
+        return True
     t_start = time.perf_counter()
     res = {"mode": "quick" if args.quick else "full", "load_average_at_start": load(),
            "config": {k: v for k, v in cfg.items()}, "machine": machine()}
-    res["bandwidth"] = section_bandwidth(cfg) if want("bandwidth") else None
+    res["bandwidth"] = section_bandwidth(cfg) if want("bandwidth") and section("bandwidth") else None
     keep = {}
     res["step_vs_bound"] = {}
     if want("step"):
-        for name, ov in cfg["step_cases"].items():
-            res["step_vs_bound"][name] = step_case(name, ov, cfg,
-                                                   workers_keep=keep if name == cfg["ranks_case"] and want("ranks") else None)
+        for name, spec in cfg["step_cases"].items():
+            section(f"step {name}")
+            keep_it = name == cfg["ranks_case"] and want("ranks")
+            res["step_vs_bound"][name] = step_case(name, spec, cfg, workers_keep=keep if keep_it else None)
     if want("ranks"):
         name = cfg["ranks_case"]
+        section("ranks")
         res["ranks"] = section_ranks(cfg, name, cfg["step_cases"][name][1], w1=keep.pop(name, None))
     for w in keep.values():
         w.close()
     if want("pysph") and not args.no_pysph:
+        section("pysph")
         res["pysph"] = section_pysph(cfg)
     else:
         res["pysph"] = {"skipped": "--no-pysph" if args.no_pysph else "not selected"}
-    res["setup"] = section_setup(cfg) if want("setup") else None
-    res["run_1e6"] = section_run(cfg) if (want("run") and cfg["run_1e6"]) else None
+    res["setup"] = section_setup(cfg) if want("setup") and section("setup") else None
+    res["run_1e6"] = (section_run(cfg) if (want("run") and cfg["run_1e6"] and section("run"))
+                      else None)
     res["elapsed_s"] = time.perf_counter() - t_start
     res["quiet_waits"] = WAITS
+    res["targets"] = targets(res, args.quick, args.guard_ratio)
     try:
-        res["targets"] = targets(res, args.quick)
         text = table(res, args.quick)
     except (KeyError, TypeError) as exc:                 # a partial run (--only): JSON only
-        res["targets"] = []
-        text = f"# Performance (partial run: {args.only})\n\nSee the JSON file ({exc!r}).\n"
+        text = (f"# Performance (partial run: {args.only})\n\nSee the JSON file ({exc!r}).\n\n"
+                + "\n".join(f"- {t['target']}: {t['measured']} ({t['threshold']}): "
+                             f"{'met' if t['met'] else 'NOT met'}" for t in res["targets"]) + "\n")
     name = "performance_quick" if args.quick else "performance"
     if only:
         name += "_" + "_".join(sorted(only))

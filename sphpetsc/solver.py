@@ -22,7 +22,7 @@ from .effects import build_problem
 from .geometry import build_particles
 from .partition import make_layout
 from .scene import SceneError
-from .stepping import RunFailure, Stepper, is_explicit, stability_bound
+from .stepping import RunFailure, Stepper, gershgorin_local, is_explicit, stability_bound
 
 
 class Interrupted(RuntimeError):
@@ -49,14 +49,19 @@ def _gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
     return out
 
 
-def _petsc_matrix(comm, layout, csr, row_scale=None):
-    csr = csr.copy() if row_scale is not None else csr
+def _petsc_matrix(comm, layout, csr, row_scale=None, chunk=65536):
+    """PETSc AIJ from this rank's CSR rows.  The rows are scaled in place (the caller drops its
+    CSR afterwards) and in chunks, and int32 indices are passed without a copy, so the only
+    copy alive at the peak is PETSc's own."""
     if row_scale is not None:
-        csr.data *= np.repeat(row_scale, np.diff(csr.indptr))
+        ip = csr.indptr
+        for a in range(0, csr.shape[0], chunk):
+            b = min(a + chunk, csr.shape[0])
+            csr.data[ip[a]:ip[b]] *= np.repeat(row_scale[a:b], np.diff(ip[a:b + 1]))
     n_local, n_global = layout.n_local, layout.n_global
     mat = PETSc.Mat().createAIJ(size=((n_local, n_global), (n_local, n_global)),
-                                csr=(csr.indptr.astype(PETSc.IntType), csr.indices.astype(PETSc.IntType),
-                                     csr.data), comm=comm)
+                                csr=(np.asarray(csr.indptr, dtype=PETSc.IntType),
+                                     np.asarray(csr.indices, dtype=PETSc.IntType), csr.data), comm=comm)
     mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
     return mat
 
@@ -117,11 +122,12 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snap
     owned = layout.owned
     heat_cap = particles.heat_capacity[owned]
     mat = _petsc_matrix(comm, layout, problem.L, row_scale=1.0 / heat_cap if explicit else None)
+    gersh = gershgorin_local(problem.L.indptr, problem.L.data, None if explicit else heat_cap)
     problem.L = None                                  # the PETSc matrix is the only copy kept
     M = mat.createVecLeft()
     M.setArray(heat_cap)
     t_assembled = time.perf_counter()
-    bound = stability_bound(mat, M, scaled=explicit)
+    bound = stability_bound(mat, M, scaled=explicit, gershgorin=gersh)
     t_bound = time.perf_counter()
 
     # --- time step ---------------------------------------------------------------------------

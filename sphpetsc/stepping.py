@@ -49,8 +49,24 @@ class StabilityBound:
     lambda_max: float           # Ritz estimate of |lambda_max| of M^-1 L
 
 
+def gershgorin_local(indptr, data, heat_capacity=None, chunk=65536) -> float:
+    """max over this rank's rows of sum_b |A_ab| (rows divided by heat_capacity when given), in
+    chunks so no nnz-sized temporary is made."""
+    best = 0.0
+    for a in range(0, indptr.size - 1, chunk):
+        b = min(a + chunk, indptr.size - 1)
+        seg = np.abs(data[indptr[a]:indptr[b]])
+        sums = np.add.reduceat(seg, indptr[a:b] - indptr[a]) if seg.size else np.zeros(b - a)
+        sums[np.diff(indptr[a:b + 1]) == 0] = 0.0
+        if heat_capacity is not None:
+            sums = sums / heat_capacity[a:b]
+        if sums.size:
+            best = max(best, float(sums.max()))
+    return best
+
+
 def stability_bound(mat: PETSc.Mat, heat_capacity: PETSc.Vec, *, scaled: bool, iterations: int = 40,
-                    seed: int = 12345) -> StabilityBound:
+                    seed: int = 12345, gershgorin: float | None = None) -> StabilityBound:
     """|lambda_max| of M^-1 L by Lanczos on the symmetric B = M^-1/2 L M^-1/2.
 
     ``mat`` is A = M^-1 L when ``scaled`` (B x = M^1/2 A M^-1/2 x) or L itself.  The returned
@@ -67,19 +83,11 @@ def stability_bound(mat: PETSc.Mat, heat_capacity: PETSc.Vec, *, scaled: bool, i
         mat.mult(tmp, out)
         out.pointwiseMult(out, post)
 
-    # Gershgorin on M^-1 L: max_a sum_b |A_ab|.
-    rows = mat.getOwnershipRange()
-    local_max = 0.0
-    ia, ja, va = mat.getValuesCSR()
-    absrow = np.add.reduceat(np.abs(va), ia[:-1]) if va.size else np.zeros(0)
-    absrow[np.diff(ia) == 0] = 0.0
-    if not scaled:
-        absrow = absrow / heat_capacity.getArray(readonly=True)
-    if absrow.size:
-        local_max = float(absrow.max())
     comm = mat.getComm().tompi4py()
-    gersh = comm.allreduce(local_max, op=_mpi_max())
-    del rows
+    if gershgorin is None:
+        ia, ja, va = mat.getValuesCSR()             # a full copy: pass ``gershgorin`` to avoid it
+        gershgorin = gershgorin_local(ia, va, None if scaled else heat_capacity.getArray(readonly=True))
+    gersh = comm.allreduce(gershgorin, op=_mpi_max())
 
     n = mat.getSize()[0]
     rng = np.random.default_rng(seed)
