@@ -47,6 +47,11 @@ from sphpetsc.scene import load_scene  # noqa: E402
 from sphpetsc.solver import _petsc_matrix  # noqa: E402
 from sphpetsc.stepping import Stepper, StepState, stability_bound  # noqa: E402
 
+try:                                          # newer sphpetsc: Gershgorin from the CSR rows
+    from sphpetsc.stepping import gershgorin_local  # noqa: E402
+except ImportError:                           # older: stability_bound copies the matrix for it
+    gershgorin_local = None
+
 
 def memory_kib() -> dict:
     """VmHWM (peak resident) and VmRSS of this process, KiB."""
@@ -75,23 +80,29 @@ class Case:
         t3 = time.perf_counter()
         heat_cap = particles.heat_capacity[layout.owned]
         csr = problem.L
-        mat = _petsc_matrix(comm, layout, csr, row_scale=1.0 / heat_cap)
-        t4 = time.perf_counter()
         self.csr = None
-        if keep_csr:                          # the same scaled matrix, for the scipy loop
+        t_copy = 0.0
+        if keep_csr:                          # the same scaled matrix, for the scipy loop; copied
+            c0 = time.perf_counter()          # before _petsc_matrix, which may scale in place
             self.csr = csr.copy()
             self.csr.data *= np.repeat(1.0 / heat_cap, np.diff(csr.indptr))
+            t_copy = time.perf_counter() - c0
+        gersh = {}
+        if gershgorin_local is not None:      # as the solver does: the bound from the rows
+            gersh["gershgorin"] = gershgorin_local(csr.indptr, csr.data, heat_cap)
+        mat = _petsc_matrix(comm, layout, csr, row_scale=1.0 / heat_cap)
+        t4 = time.perf_counter()
         problem.L = None
         del csr
         M = mat.createVecLeft()
         M.setArray(heat_cap)
         t5 = time.perf_counter()
-        bound = stability_bound(mat, M, scaled=True)
+        bound = stability_bound(mat, M, scaled=True, **gersh)
         t6 = time.perf_counter()
         local = {"particles": t1 - t0, "partition": t2 - t1, "pairs_and_rows": t3 - t2,
-                 "assembly": t4 - t3, "stability_bound": t6 - t5}
+                 "assembly": t4 - t3 - t_copy, "stability_bound": t6 - t5,
+                 "setup": t4 - t0 - t_copy}    # particles .. assembly (the scipy copy excluded)
         self.timings = {k: comm.allreduce(v, op=MPI.MAX) for k, v in local.items()}
-        self.timings["setup"] = comm.allreduce(t4 - t0, op=MPI.MAX)   # particles .. assembly
         self.particles, self.layout, self.problem = particles, layout, problem
         self.mat, self.M, self.heat_cap, self.bound = mat, M, heat_cap, bound
         info = mat.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)
