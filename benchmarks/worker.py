@@ -44,13 +44,8 @@ from sphpetsc.effects import build_problem  # noqa: E402
 from sphpetsc.geometry import build_particles  # noqa: E402
 from sphpetsc.partition import make_layout  # noqa: E402
 from sphpetsc.scene import load_scene  # noqa: E402
-from sphpetsc.solver import _petsc_matrix  # noqa: E402
-from sphpetsc.stepping import Stepper, StepState, stability_bound  # noqa: E402
-
-try:                                          # newer sphpetsc: Gershgorin from the CSR rows
-    from sphpetsc.stepping import gershgorin_local  # noqa: E402
-except ImportError:                           # older: stability_bound copies the matrix for it
-    gershgorin_local = None
+from sphpetsc.solver import _petsc_matrix, stepper_inputs  # noqa: E402
+from sphpetsc.stepping import Stepper, StepState, gershgorin_local, stability_bound  # noqa: E402
 
 
 def memory_kib() -> dict:
@@ -87,9 +82,7 @@ class Case:
             self.csr = csr.copy()
             self.csr.data *= np.repeat(1.0 / heat_cap, np.diff(csr.indptr))
             t_copy = time.perf_counter() - c0
-        gersh = {}
-        if gershgorin_local is not None:      # as the solver does: the bound from the rows
-            gersh["gershgorin"] = gershgorin_local(csr.indptr, csr.data, heat_cap)
+        gersh = {"gershgorin": gershgorin_local(csr.indptr, csr.data, heat_cap)}  # as the solver does
         mat = _petsc_matrix(comm, layout, csr, row_scale=1.0 / heat_cap)
         t4 = time.perf_counter()
         problem.L = None
@@ -122,17 +115,7 @@ class Case:
 def make_stepper(case: Case, dt: float) -> Stepper:
     """The Stepper exactly as sphpetsc.solver builds it for an explicit run."""
     scene, comm, problem = case.scene, case.comm, case.problem
-    source = None
-    if scene.has_laser:
-        dep, beam = problem.deposition, problem.beam
-
-        def source(t0, t1):
-            return dep.power(beam, t0, t1)
-        source.moving = beam.moving
-    wall_diag = None
-    if problem.wall_diag is not None:
-        wall_diag = case.M.duplicate()
-        wall_diag.setArray(problem.wall_diag)
+    source, wall_diag = stepper_inputs(problem, case.M)
     hc = case.heat_cap
     min_cap = comm.allreduce(float(hc.min()) if hc.size else math.inf, op=MPI.MIN)
     t_wall = scene.boundary.temperature if scene.boundary.dirichlet else 0.0

@@ -66,6 +66,24 @@ def _petsc_matrix(comm, layout, csr, row_scale=None, chunk=65536):
     return mat
 
 
+def stepper_inputs(problem, M):
+    """The Stepper's view of the physics: the source callable (t0, t1) -> W per owned particle
+    (None without a laser; ``.moving`` tells whether it changes with time) and the wall coupling
+    as a Vec (None without Dirichlet walls)."""
+    source = None
+    if problem.scene.has_laser:
+        dep, beam = problem.deposition, problem.beam
+
+        def source(t0, t1):
+            return dep.power(beam, t0, t1)
+        source.moving = beam.moving
+    wall_diag = None
+    if problem.wall_diag is not None:
+        wall_diag = M.duplicate()
+        wall_diag.setArray(problem.wall_diag)
+    return source, wall_diag
+
+
 class Progress:
     """A live line on a terminal (rank 0), nothing otherwise (the per-output log line suffices)."""
 
@@ -145,17 +163,7 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snap
                          "an implicit -ts_type (beuler, bdf, cn), or --allow-unstable")
 
     # --- source and guards -------------------------------------------------------------------
-    source = None
-    if scene.has_laser:
-        dep, beam = problem.deposition, problem.beam
-
-        def source(t0, t1):
-            return dep.power(beam, t0, t1)
-        source.moving = beam.moving
-    wall_diag = None
-    if problem.wall_diag is not None:
-        wall_diag = M.duplicate()
-        wall_diag.setArray(problem.wall_diag)
+    source, wall_diag = stepper_inputs(problem, M)
     min_cap = comm.allreduce(float(heat_cap.min()) if heat_cap.size else math.inf, op=MPI.MIN)
     t_wall = scene.boundary.temperature if scene.boundary.dirichlet else 0.0
 
