@@ -448,7 +448,7 @@ def targets(res, quick, guard=None):
                 add(f"per step vs PySPH '{kind}' ({p['case']})", ">= 10x", round(s, 2), s >= 10)
             add(f"PySPH '{kind}' temperatures match", f"<= {AGREEMENT_TOL:g} rel", e["max_rel_diff"],
                 e["max_rel_diff"] <= AGREEMENT_TOL)
-    elif not quick:
+    elif not quick and p.get("skipped") != "not selected":
         add("per step vs PySPH", ">= 10x", None, False, p.get("skipped", ""))
     su = res.get("setup")
     if su and not quick:
@@ -478,68 +478,72 @@ def table(res, quick) -> str:
          f"median [min .. max] of {res['config']['repeats']} rounds unless noted; engines compared are "
          "timed in turns in the same run. `python -m benchmarks" + (" --quick" if quick else "") + "`. "
          f"Load average (1, 5, 15 min) at the start: {res['load_average_at_start']} on a shared machine.", ""]
-    bw = res["bandwidth"]
-    L += ["## Memory bandwidth (STREAM triad a = b + s c, numpy)", "",
-          f"{bw['n']:.3g} doubles per array ({bw['array_MB']:.0f} MB); 24 bytes per element.", "",
-          "| | GB/s |", "|---|---|",
-          f"| 1 process (blocked triad: STREAM traffic) | {fmt(bw['one_process_GBps'])} |",
-          f"| 1 process, naive numpy `a = b + s*c` (5 arrays of traffic, counted as 3) | {fmt(bw['one_process_naive_numpy_GBps'])} |",
-          f"| 2 processes at once (total) | {fmt(bw['two_processes_GBps'])} |", ""]
-    L += ["## Explicit step against its bandwidth bound (1 rank)", "",
-          "Bound = bytes of a full AIJ MatMult (12 per stored entry + 4 per row + 8 N read + 8 N write) / "
-          "the 1-process triad bandwidth measured in the same rounds. TS step = `ts.solve` over many steps "
-          "(RHS MatMult + source AXPY, pre/post-step hooks and guards) / steps.", "",
-          "| case | rows | stored entries | MB per MatMult | triad GB/s | bound ms | TS step ms | TS / bound | bare MatMult ms | MatMult / bound | MatMult, lexicographic order: ms (/ bound) | scipy loop ms | scipy / TS | TS vs scipy max rel diff |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for name, c in res["step_vs_bound"].items():
-        if c.get("moving_source"):
-            L.append(f"| {name} (moving beam) | {c['rows']} | {c['nnz']} | {c['matmult_bytes'] / 1e6:.1f} | {fmt(c['triad_GBps'])} | "
+    bw = res.get("bandwidth")
+    if bw:
+        L += ["## Memory bandwidth (STREAM triad a = b + s c, numpy)", "",
+              f"{bw['n']:.3g} doubles per array ({bw['array_MB']:.0f} MB); 24 bytes per element.", "",
+              "| | GB/s |", "|---|---|",
+              f"| 1 process (blocked triad: STREAM traffic) | {fmt(bw['one_process_GBps'])} |",
+              f"| 1 process, naive numpy `a = b + s*c` (5 arrays of traffic, counted as 3) | {fmt(bw['one_process_naive_numpy_GBps'])} |",
+              f"| 2 processes at once (total) | {fmt(bw['two_processes_GBps'])} |", ""]
+    if res.get("step_vs_bound"):
+        L += ["## Explicit step against its bandwidth bound (1 rank)", "",
+              "Bound = bytes of a full AIJ MatMult (12 per stored entry + 4 per row + 8 N read + 8 N write) / "
+              "the 1-process triad bandwidth measured in the same rounds. TS step = `ts.solve` over many steps "
+              "(RHS MatMult + source AXPY, pre/post-step hooks and guards) / steps.", "",
+              "| case | rows | stored entries | MB per MatMult | triad GB/s | bound ms | TS step ms | TS / bound | bare MatMult ms | MatMult / bound | MatMult, lexicographic order: ms (/ bound) | scipy loop ms | scipy / TS | TS vs scipy max rel diff |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for name, c in res["step_vs_bound"].items():
+            if c.get("moving_source"):
+                L.append(f"| {name} (moving beam) | {c['rows']} | {c['nnz']} | {c['matmult_bytes'] / 1e6:.1f} | {fmt(c['triad_GBps'])} | "
+                         f"{c['bound_s'] * 1e3:.3g} | {fmt(c['ts_step_s'], 1e3)} | {c['ts_step_over_bound']['median_ratio']:.3f} "
+                         f"[{c['ts_step_over_bound']['min']:.3f} .. {c['ts_step_over_bound']['max']:.3f}] | "
+                         f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | - | - | - | - |")
+                continue
+            L.append(f"| {name} | {c['rows']} | {c['nnz']} | {c['matmult_bytes'] / 1e6:.1f} | {fmt(c['triad_GBps'])} | "
                      f"{c['bound_s'] * 1e3:.3g} | {fmt(c['ts_step_s'], 1e3)} | {c['ts_step_over_bound']['median_ratio']:.3f} "
                      f"[{c['ts_step_over_bound']['min']:.3f} .. {c['ts_step_over_bound']['max']:.3f}] | "
-                     f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | - | - | - | - |")
-            continue
-        L.append(f"| {name} | {c['rows']} | {c['nnz']} | {c['matmult_bytes'] / 1e6:.1f} | {fmt(c['triad_GBps'])} | "
-                 f"{c['bound_s'] * 1e3:.3g} | {fmt(c['ts_step_s'], 1e3)} | {c['ts_step_over_bound']['median_ratio']:.3f} "
-                 f"[{c['ts_step_over_bound']['min']:.3f} .. {c['ts_step_over_bound']['max']:.3f}] | "
-                 f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | "
-                 f"{fmt(c['mult_lex_s'], 1e3)} ({c['mult_lex_over_bound']['median_ratio']:.3f}) | {fmt(c['scipy_step_s'], 1e3)} | "
-                 f"{c['scipy_over_ts']:.2f} | {c['agreement']['ts_vs_scipy_max_rel_diff']:.1e} |")
-    L += ["", "TS / bound: ratio of the medians [min .. max of the per-round ratios]. 'Lexicographic order': "
-          "the same operator renumbered with x slowest and z fastest (sphpetsc uses the Morton curve), "
-          "for the locality of the x reads. Least share of a core "
-          "that the worker had during a timed segment (1 = never descheduled; the machine is shared): "
-          + ", ".join(f"{n}: {min(v for v in c['least_cpu_share'].values() if v is not None):.2f}"
-                      for n, c in res["step_vs_bound"].items()) + ".", ""]
+                     f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | "
+                     f"{fmt(c['mult_lex_s'], 1e3)} ({c['mult_lex_over_bound']['median_ratio']:.3f}) | {fmt(c['scipy_step_s'], 1e3)} | "
+                     f"{c['scipy_over_ts']:.2f} | {c['agreement']['ts_vs_scipy_max_rel_diff']:.1e} |")
+        L += ["", "TS / bound: ratio of the medians [min .. max of the per-round ratios]. 'Lexicographic order': "
+              "the same operator renumbered with x slowest and z fastest (sphpetsc uses the Morton curve), "
+              "for the locality of the x reads. Least share of a core "
+              "that the worker had during a timed segment (1 = never descheduled; the machine is shared): "
+              + ", ".join(f"{n}: {min(v for v in c['least_cpu_share'].values() if v is not None):.2f}"
+                          for n, c in res["step_vs_bound"].items()) + ".", ""]
     p = res.get("pysph", {})
-    L += ["## Against PySPH (1 process each)", ""]
-    if "integrators" in p:
-        L += [f"Case {p['case']}: {p['solid_particles']} solid + {p['wall_particles']} wall particles, "
-              f"dt {p['dt']:g} s, same particles, h, kernel (Wendland C2 = PySPH WendlandQuintic 3-D), "
-              "source, explicit Euler. 'static': neighbour lists built once (PySPH's best case); "
-              "'default': PySPH's EulerIntegrator (re-bins every step).", "",
-              "| engine | ms per step | PySPH / ours | max rel diff of T (steps) |", "|---|---|---|---|",
-              f"| sphpetsc (PETSc TS) | {fmt(p['ts_step_s'], 1e3)} | 1 | - |"]
-        for kind, e in p["integrators"].items():
-            sp = e["speedup_of_ts"]
-            L.append(f"| PySPH {p['integrators'][kind]['init'].get('pysph_version', '')} '{kind}' | "
-                     f"{fmt(e['step_s'], 1e3)} | {sp['median_ratio']:.1f} [{sp['min']:.1f} .. {sp['max']:.1f}] | "
-                     f"{e['max_rel_diff']:.1e} ({e['agreement_steps']}) |")
-    else:
-        L.append(f"Skipped: {p.get('skipped', '?')}")
-    L.append("")
-    su = res["setup"]
-    L += ["## Set-up cost (seconds; max over ranks)", "",
-          "| size | particles (+ wall) | ranks | particles | partition | pairs + rows | assembly | set-up total | stability bound |",
-          "|---|---|---|---|---|---|---|---|---|"]
-    for label, e in su["sizes"].items():
-        for r, ph in e["ranks"].items():
-            L.append(f"| {label} | {e['particles']} (+{e['wall_particles']}) | {r} | {fmt(ph['particles'])} | "
-                     f"{fmt(ph['partition'])} | {fmt(ph['pairs_and_rows'])} | {fmt(ph['assembly'])} | "
-                     f"{fmt(ph['setup'])} | {fmt(ph['stability_bound'])} |")
-    L += ["", "Growth exponent (log-log slope of the medians against particles): " + "; ".join(
-        f"{r} rank(s): set-up {g['setup']:.3f} (pairs+rows {g.get('pairs_and_rows', float('nan')):.3f}, "
-        f"assembly {g.get('assembly', float('nan')):.3f}; with the stability bound {g['setup_plus_stability_bound']:.3f})"
-        for r, g in su["growth_exponent"].items()), ""]
+    if p.get("skipped") != "not selected":
+        L += ["## Against PySPH (1 process each)", ""]
+        if "integrators" in p:
+            L += [f"Case {p['case']}: {p['solid_particles']} solid + {p['wall_particles']} wall particles, "
+                  f"dt {p['dt']:g} s, same particles, h, kernel (Wendland C2 = PySPH WendlandQuintic 3-D), "
+                  "source, explicit Euler. 'static': neighbour lists built once (PySPH's best case); "
+                  "'default': PySPH's EulerIntegrator (re-bins every step).", "",
+                  "| engine | ms per step | PySPH / ours | max rel diff of T (steps) |", "|---|---|---|---|",
+                  f"| sphpetsc (PETSc TS) | {fmt(p['ts_step_s'], 1e3)} | 1 | - |"]
+            for kind, e in p["integrators"].items():
+                sp = e["speedup_of_ts"]
+                L.append(f"| PySPH {p['integrators'][kind]['init'].get('pysph_version', '')} '{kind}' | "
+                         f"{fmt(e['step_s'], 1e3)} | {sp['median_ratio']:.1f} [{sp['min']:.1f} .. {sp['max']:.1f}] | "
+                         f"{e['max_rel_diff']:.1e} ({e['agreement_steps']}) |")
+        else:
+            L.append(f"Skipped: {p.get('skipped', '?')}")
+        L.append("")
+    su = res.get("setup")
+    if su:
+        L += ["## Set-up cost (seconds; max over ranks)", "",
+              "| size | particles (+ wall) | ranks | particles | partition | pairs + rows | assembly | set-up total | stability bound |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for label, e in su["sizes"].items():
+            for r, ph in e["ranks"].items():
+                L.append(f"| {label} | {e['particles']} (+{e['wall_particles']}) | {r} | {fmt(ph['particles'])} | "
+                         f"{fmt(ph['partition'])} | {fmt(ph['pairs_and_rows'])} | {fmt(ph['assembly'])} | "
+                         f"{fmt(ph['setup'])} | {fmt(ph['stability_bound'])} |")
+        L += ["", "Growth exponent (log-log slope of the medians against particles): " + "; ".join(
+            f"{r} rank(s): set-up {g['setup']:.3f} (pairs+rows {g.get('pairs_and_rows', float('nan')):.3f}, "
+            f"assembly {g.get('assembly', float('nan')):.3f}; with the stability bound {g['setup_plus_stability_bound']:.3f})"
+            for r, g in su["growth_exponent"].items()), ""]
     rk = res.get("ranks")
     if rk:
         sp = rk["speedup_2_over_1"]
@@ -553,10 +557,16 @@ def table(res, quick) -> str:
               f"{sp['median_ratio']:.2f} [{sp['min']:.2f} .. {sp['max']:.2f}] | {fmt(rk['triad_1proc_GBps'])} | "
               f"{fmt(rk['triad_2proc_GBps'])} | {bwr['median_ratio']:.2f} [{bwr['min']:.2f} .. {bwr['max']:.2f}] | "
               f"{fmt(rk['mult_2ranks_s'], 1e3)} | {rk['ts_2ranks_over_2proc_bound']:.3f} |", "",
-              "A bandwidth-bound step cannot speed up by more than the bandwidth does (bandwidth 2/1). "
+              "The triad's 2/1 ratio is a guide, not a ceiling: the read-mostly MatMult can draw more from "
+              "two cores than the triad does (last column). "
               "Least share of a core a rank had during a timed segment: "
               + ", ".join(f"{k}: {v:.2f}" for k, v in rk["least_cpu_share"].items() if v is not None)
               + f"; load average before/after {rk['load_average_before_after']}.", ""]
+        shares = [v for v in rk["least_cpu_share"].values() if v is not None]
+        if shares and min(shares) < 0.8:
+            L += [f"**Contended**: a rank had only {min(shares):.2f} of a core during a timed segment (other "
+                  "work on the machine), so this speed-up understates the machine's; re-measure it alone "
+                  "with `python -m benchmarks --only ranks` when the machine is idle.", ""]
     run = res.get("run_1e6")
     if run:
         L += ["## 1e6-particle static cuboid (h_ratio 1.5) to tau = 1 on 2 ranks (`sphpetsc.solver.run`)", "",
@@ -567,7 +577,7 @@ def table(res, quick) -> str:
               f"{fmt(run['peak_GiB_per_rank'][0])} | {fmt(run['peak_GiB_per_rank'][1])} | {fmt(run['peak_GiB_sum'])} |", "",
               "Peak = VmHWM of each rank's process (includes the interpreter and libraries: "
               f"{run['start_GiB_per_rank'][0]:.2f} GiB per rank before the run).", ""]
-    elif not quick:
+    elif not quick and not res.get("partial"):
         L += ["## 1e6-particle run", "", "Not run.", ""]
     L += ["## Targets", "", "| target | threshold | measured | met |", "|---|---|---|---|"]
     for t in res["targets"]:
@@ -620,6 +630,7 @@ def main(argv=None) -> int:
         return True
     t_start = time.perf_counter()
     res = {"mode": "quick" if args.quick else "full", "load_average_at_start": load(),
+           "partial": sorted(only),
            "config": {k: v for k, v in cfg.items()}, "machine": machine()}
     res["bandwidth"] = section_bandwidth(cfg) if want("bandwidth") and section("bandwidth") else None
     keep = {}
