@@ -301,8 +301,7 @@ def section_setup(cfg):
                 phases[key] = summary([d[key] for d in lst])
             entry["ranks"][r] = phases
             log(f"  {r} rank(s): set-up {fmt(phases['setup'], unit=' s')} "
-                f"(pairs+rows {phases['pairs_and_rows']['median']:.3g} s, assembly "
-                f"{phases['assembly']['median']:.3g} s), stability bound "
+                f"(operator: pairs, rows and PETSc assembly {phases['operator']['median']:.3g} s), stability bound "
                 f"{phases['stability_bound']['median']:.3g} s")
         out["sizes"][label] = entry
     # growth exponents: log-log least-squares slope of the median times against particles
@@ -310,7 +309,7 @@ def section_setup(cfg):
     out["growth_exponent"] = {}
     for r in (1, 2):
         out["growth_exponent"][r] = {}
-        for key in ("setup", "pairs_and_rows", "assembly", "particles", "partition"):
+        for key in ("setup", "operator", "particles", "partition"):
             t = np.array([e["ranks"][r][key]["median"] for e in out["sizes"].values()])
             if np.all(t > 0):
                 out["growth_exponent"][r][key] = float(np.polyfit(np.log(n), np.log(t), 1)[0])
@@ -533,16 +532,16 @@ def table(res, quick) -> str:
     su = res.get("setup")
     if su:
         L += ["## Set-up cost (seconds; max over ranks)", "",
-              "| size | particles (+ wall) | ranks | particles | partition | pairs + rows | assembly | set-up total | stability bound |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| size | particles (+ wall) | ranks | particles | partition | operator (pairs, rows, PETSc) | set-up total | stability bound |",
+              "|---|---|---|---|---|---|---|---|"]
         for label, e in su["sizes"].items():
             for r, ph in e["ranks"].items():
                 L.append(f"| {label} | {e['particles']} (+{e['wall_particles']}) | {r} | {fmt(ph['particles'])} | "
-                         f"{fmt(ph['partition'])} | {fmt(ph['pairs_and_rows'])} | {fmt(ph['assembly'])} | "
+                         f"{fmt(ph['partition'])} | {fmt(ph['operator'])} | "
                          f"{fmt(ph['setup'])} | {fmt(ph['stability_bound'])} |")
         L += ["", "Growth exponent (log-log slope of the medians against particles): " + "; ".join(
-            f"{r} rank(s): set-up {g['setup']:.3f} (pairs+rows {g.get('pairs_and_rows', float('nan')):.3f}, "
-            f"assembly {g.get('assembly', float('nan')):.3f}; with the stability bound {g['setup_plus_stability_bound']:.3f})"
+            f"{r} rank(s): set-up {g['setup']:.3f} (operator {g.get('operator', float('nan')):.3f}; "
+            f"with the stability bound {g['setup_plus_stability_bound']:.3f})"
             for r, g in su["growth_exponent"].items()), ""]
     rk = res.get("ranks")
     if rk:

@@ -37,6 +37,7 @@ import petsc4py
 
 petsc4py.init([sys.argv[0], "-options_left", "no"])
 import numpy as np  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 from petsc4py import PETSc  # noqa: E402
 
@@ -44,8 +45,8 @@ from sphpetsc.effects import build_problem  # noqa: E402
 from sphpetsc.geometry import build_particles  # noqa: E402
 from sphpetsc.partition import make_layout  # noqa: E402
 from sphpetsc.scene import load_scene  # noqa: E402
-from sphpetsc.solver import _petsc_matrix, stepper_inputs  # noqa: E402
-from sphpetsc.stepping import Stepper, StepState, gershgorin_local, stability_bound  # noqa: E402
+from sphpetsc.solver import stepper_inputs  # noqa: E402
+from sphpetsc.stepping import Stepper, StepState, stability_bound  # noqa: E402
 
 
 def memory_kib() -> dict:
@@ -71,30 +72,22 @@ class Case:
         t1 = time.perf_counter()
         layout = make_layout(particles, size, rank)
         t2 = time.perf_counter()
-        problem = build_problem(scene, particles, layout, comm)
+        problem = build_problem(scene, particles, layout, comm)    # pairs, rows, PETSc matrix (streamed)
         t3 = time.perf_counter()
         heat_cap = particles.heat_capacity[layout.owned]
-        csr = problem.L
+        mat = problem.operator.mat
         self.csr = None
-        t_copy = 0.0
-        if keep_csr:                          # the same scaled matrix, for the scipy loop; copied
-            c0 = time.perf_counter()          # before _petsc_matrix, which may scale in place
-            self.csr = csr.copy()
-            self.csr.data *= np.repeat(1.0 / heat_cap, np.diff(csr.indptr))
-            t_copy = time.perf_counter() - c0
-        gersh = {"gershgorin": gershgorin_local(csr.indptr, csr.data, heat_cap)}  # as the solver does
-        mat = _petsc_matrix(comm, layout, csr, row_scale=1.0 / heat_cap)
+        if keep_csr:                          # the same scaled matrix, for the scipy loop (a copy)
+            ia, ja, va = mat.getValuesCSR()
+            self.csr = sp.csr_matrix((va, ja, ia), shape=(layout.n_local, layout.n_global))
         t4 = time.perf_counter()
-        problem.L = None
-        del csr
         M = mat.createVecLeft()
         M.setArray(heat_cap)
         t5 = time.perf_counter()
-        bound = stability_bound(mat, M, scaled=True, **gersh)
+        bound = stability_bound(mat, M, scaled=True, gershgorin=problem.operator.gershgorin)
         t6 = time.perf_counter()
-        local = {"particles": t1 - t0, "partition": t2 - t1, "pairs_and_rows": t3 - t2,
-                 "assembly": t4 - t3 - t_copy, "stability_bound": t6 - t5,
-                 "setup": t4 - t0 - t_copy}    # particles .. assembly (the scipy copy excluded)
+        local = {"particles": t1 - t0, "partition": t2 - t1, "operator": t3 - t2,
+                 "stability_bound": t6 - t5, "setup": t3 - t0}   # particles .. operator (scipy copy excluded)
         self.timings = {k: comm.allreduce(v, op=MPI.MAX) for k, v in local.items()}
         self.particles, self.layout, self.problem = particles, layout, problem
         self.mat, self.M, self.heat_cap, self.bound = mat, M, heat_cap, bound

@@ -41,11 +41,21 @@ from .neighbours import pair_chunks
 
 
 @dataclass
+class RowBlock:
+    """A chunk of this rank's rows of L: rows [start, stop) in row order, global columns."""
+    start: int
+    stop: int
+    matrix: sp.csr_matrix      # (stop - start, n_global), sorted column indices
+    wall_diag: np.ndarray      # (stop - start,) sum over wall neighbours of V_a V_b K_ab F_ab (<= 0), W/K
+    pairs: int                 # neighbour pairs seen by these rows
+
+
+@dataclass
 class ConductionRows:
     """This rank's rows of L (CSR, global columns) and the wall coupling per row."""
     matrix: sp.csr_matrix      # (n_local, n_global)
-    wall_diag: np.ndarray      # (n_local,) sum over wall neighbours of V_a V_b K_ab F_ab (<= 0), W/K
-    pairs: int                 # neighbour pairs seen by this rank's rows
+    wall_diag: np.ndarray      # (n_local,)
+    pairs: int
 
 
 def pair_conductivity(ka, kb, mean: str):
@@ -99,13 +109,14 @@ def _tangent_ghost_F(x, i, j, planes, kernel_F, h):
     return out
 
 
-def assemble_rows(particles, layout, local_ids, *, h, kernel="wendland_c2", mean="arithmetic",
-                  mirror_planes=(), laplacian="standard", tangent_planes=None):
-    """Rows of L for the owned particles (the first layout.n_local entries of local_ids)."""
+def row_blocks(particles, layout, local_ids, *, h, kernel="wendland_c2", mean="arithmetic",
+               mirror_planes=(), laplacian="standard", tangent_planes=None):
+    """Yield the rows of L for the owned particles (the first layout.n_local entries of local_ids)
+    chunk by chunk, so a consumer can store them in its own format without a second copy."""
     _, kernel_F = KERNELS[kernel]
     if laplacian == "fourth_order":
         kernel_F = fourth_order_F(kernel_F, h / particles.dx)
-    n_local, n_global = layout.n_local, layout.n_global
+    n_global = layout.n_global
     x = particles.x[local_ids]
     vol = particles.volume[local_ids]
     k = particles.k[local_ids]
@@ -113,8 +124,7 @@ def assemble_rows(particles, layout, local_ids, *, h, kernel="wendland_c2", mean
     n_loc = x.shape[0]
     ghosts, ghost_src = mirror_ghosts(x, mirror_planes, SUPPORT * h)
     points = np.vstack([x, ghosts]) if ghosts.shape[0] else x
-    blocks, wall_diag, n_pairs = [], np.zeros(n_local), 0
-    for start, stop, i, j, r in pair_chunks(points, n_local, SUPPORT * h):
+    for start, stop, i, j, r in pair_chunks(points, layout.n_local, SUPPORT * h):
         if ghosts.shape[0]:
             is_ghost = j >= n_loc
             j = np.where(is_ghost, ghost_src[np.maximum(j - n_loc, 0)], j)
@@ -124,18 +134,30 @@ def assemble_rows(particles, layout, local_ids, *, h, kernel="wendland_c2", mean
         if tangent_planes is not None:
             F = F + _tangent_ghost_F(x, i, j, tangent_planes, kernel_F, h)
         w = vol[i] * vol[j] * pair_conductivity(k[i], k[j], mean) * F   # < 0
-        n_pairs += i.size
+        del F, r
         solid = col[j] >= 0
         n = stop - start
         i = i - start
         diag = np.bincount(i, weights=w, minlength=n)
-        wall_diag[start:stop] = np.bincount(i[~solid], weights=w[~solid], minlength=n)
+        wall = np.bincount(i[~solid], weights=w[~solid], minlength=n)
         rows = np.concatenate([i[solid], np.arange(n)])
         cols = np.concatenate([col[j[solid]], layout.rstart + start + np.arange(n)])
         vals = np.concatenate([-w[solid], diag])
+        pairs = i.size
+        del i, j, w, solid
         block = sp.csr_matrix((vals, (rows, cols)), shape=(n, n_global))
+        del rows, cols, vals
         block.sum_duplicates()
         block.sort_indices()
-        blocks.append(block)
-    matrix = sp.vstack(blocks, format="csr") if blocks else sp.csr_matrix((0, n_global))
-    return ConductionRows(matrix=matrix, wall_diag=wall_diag, pairs=n_pairs)
+        yield RowBlock(start=start, stop=stop, matrix=block, wall_diag=wall, pairs=pairs)
+
+
+def assemble_rows(particles, layout, local_ids, **options) -> ConductionRows:
+    """All of this rank's rows of L as one scipy CSR matrix (tests and small studies; the solver
+    streams row_blocks into PETSc instead, see petsc_operator.py)."""
+    blocks = list(row_blocks(particles, layout, local_ids, **options))
+    if not blocks:
+        return ConductionRows(sp.csr_matrix((0, layout.n_global)), np.zeros(0), 0)
+    return ConductionRows(matrix=sp.vstack([b.matrix for b in blocks], format="csr"),
+                          wall_diag=np.concatenate([b.wall_diag for b in blocks]),
+                          pairs=sum(b.pairs for b in blocks))

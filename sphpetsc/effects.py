@@ -12,11 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .conduction import assemble_rows
+from .conduction import row_blocks
 from .kernels import SUPPORT
 from .laser import Beam, Deposition, absorbed_power_box, column_deposition
 from .geometry import free_planes
 from .partition import local_particles
+from .petsc_operator import petsc_operator
 
 
 @dataclass
@@ -27,7 +28,8 @@ class Problem:
     layout: object
     comm: object = None                   # mpi4py communicator
     local_ids: np.ndarray = None          # owned (row order) then halo particle ids
-    L: object = None                      # scipy CSR rows of L (n_local x N)
+    scaled_operator: bool = True          # operator as M^-1 L (explicit steps) or L (implicit)
+    operator: object = None               # petsc_operator.Operator: the PETSc matrix of this rank's rows
     wall_coupling: np.ndarray = None      # (n_local,) sum over wall neighbours (zero without walls)
     wall_diag: np.ndarray = None          # the same, set only when Dirichlet walls are active
     pairs: int = 0
@@ -110,10 +112,12 @@ class Conduction(Effect):
                                      parts.dx, SUPPORT * s.h)
         self.name = "conduction" + ("+mirror" if planes else "") + ("+corrected" if tangent else "") + (
             "+fourth_order" if s.sph.laplacian == "fourth_order" else "")
-        rows = assemble_rows(p.particles, p.layout, p.local_ids, h=s.h, kernel=s.sph.kernel,
-                             mean=s.sph.conductivity_mean, mirror_planes=planes,
-                             laplacian=s.sph.laplacian, tangent_planes=tangent)
-        p.L, p.pairs, p.wall_coupling = rows.matrix, rows.pairs, rows.wall_diag
+        blocks = row_blocks(p.particles, p.layout, p.local_ids, h=s.h, kernel=s.sph.kernel,
+                            mean=s.sph.conductivity_mean, mirror_planes=planes,
+                            laplacian=s.sph.laplacian, tangent_planes=tangent)
+        heat_capacity = p.particles.heat_capacity[p.owned]
+        p.operator = petsc_operator(p.comm, p.layout, blocks, heat_capacity, scaled=p.scaled_operator)
+        p.pairs, p.wall_coupling = p.operator.pairs, p.operator.wall_diag
 
 
 class DirichletWalls(Effect):
@@ -209,8 +213,10 @@ class LaserSource(Effect):
 EFFECTS = (SurfaceDetection, Conduction, DirichletWalls, PlaneDepth, DetectedDepth, LaserSource)
 
 
-def build_problem(scene, particles, layout, comm) -> Problem:
-    problem = Problem(scene=scene, particles=particles, layout=layout, comm=comm)
+def build_problem(scene, particles, layout, comm, *, scaled_operator: bool = True) -> Problem:
+    """``scaled_operator``: build the matrix as M^-1 L (explicit steps) rather than L."""
+    problem = Problem(scene=scene, particles=particles, layout=layout, comm=comm,
+                      scaled_operator=scaled_operator)
     for effect_type in EFFECTS:
         if effect_type.active(scene):
             effect = effect_type()

@@ -17,7 +17,7 @@ spot does not jump from sample to sample and the energy of a step is right whate
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import erf
@@ -104,6 +104,7 @@ class Deposition:
     depth: np.ndarray     # (n,) depth of the cell centre below the entry surface (NaN: unreached)
     dx: float
     nodes: tuple = None   # (cell centres along lateral axis 1, along axis 2): point-sample mode
+    _fixed: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def _lateral(self, axis, u, centre, w):
         if self.nodes is None:
@@ -111,9 +112,36 @@ class Deposition:
             return _fraction(u - half, u + half, centre, w)
         return _sampled_fraction(u, centre, w, self.nodes[axis], self.dx)
 
+    def _constant_radius_factors(self, beam):
+        """P * along(depth) * fy(y) per reached particle, the distinct lateral x positions and each
+        particle's index into them: all that does not change while a constant-radius spot moves."""
+        if self._fixed.get("beam") != beam:
+            reach = np.flatnonzero(np.isfinite(self.depth))
+            lat, d = self.lateral[reach], self.depth[reach]
+            half = 0.5 * self.dx
+            along = np.exp(-beam.alpha * np.maximum(d - half, 0.0)) - np.exp(-beam.alpha * (d + half))
+            fy = self._lateral(1, lat[:, 1], beam.y0, beam.w0)
+            x, x_index = np.unique(lat[:, 0], return_inverse=True)
+            self._fixed.clear()
+            self._fixed.update(beam=beam, reach=reach, x=x, x_index=x_index.ravel(),
+                               factor=beam.power * along * fy)
+        return self._fixed
+
     def power(self, beam: Beam, t0: float, t1: float) -> np.ndarray:
         """Power [W] each particle receives, averaged over [t0, t1]."""
         out = np.zeros(self.depth.shape)
+        times, tw = beam.time_nodes(t0, t1)
+        if not beam.caustic:
+            # fx depends on the lateral x alone: evaluated on the distinct x positions (one per
+            # lattice plane across the motion) and gathered, so a moving spot costs O(n) memory
+            # traffic per step rather than n evaluations of erf or exp.
+            fixed = self._constant_radius_factors(beam)
+            fx = np.zeros(fixed["x"].shape)
+            for t, wt in zip(times, tw):
+                cx, _ = beam.centre(t)
+                fx += wt * self._lateral(0, fixed["x"], cx, beam.w0)
+            out[fixed["reach"]] = fixed["factor"] * fx[fixed["x_index"]]
+            return out
         reach = np.isfinite(self.depth)
         if not reach.any():
             return out
@@ -122,16 +150,6 @@ class Deposition:
         half = 0.5 * self.dx
         top = np.maximum(d - half, 0.0)
         bot = d + half
-        times, tw = beam.time_nodes(t0, t1)
-        if not beam.caustic:
-            along = np.exp(-beam.alpha * top) - np.exp(-beam.alpha * bot)
-            fy = self._lateral(1, lat[:, 1], beam.y0, beam.w0)
-            fx = np.zeros(d.shape)
-            for t, wt in zip(times, tw):
-                cx, _ = beam.centre(t)
-                fx += wt * self._lateral(0, lat[:, 0], cx, beam.w0)
-            out[reach] = beam.power * along * fx * fy
-            return out
         # Caustic: integrate alpha exp(-alpha s) fx(w(s)) fy(w(s)) over the cell's depth range.
         mid, hw = 0.5 * (top + bot), 0.5 * (bot - top)
         acc = np.zeros(d.shape)

@@ -22,7 +22,7 @@ from .effects import build_problem
 from .geometry import build_particles
 from .partition import make_layout
 from .scene import SceneError
-from .stepping import RunFailure, Stepper, gershgorin_local, is_explicit, stability_bound
+from .stepping import RunFailure, Stepper, is_explicit, stability_bound
 
 
 class Interrupted(RuntimeError):
@@ -47,23 +47,6 @@ def _gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
     for ids, vals in parts:
         out[ids] = vals
     return out
-
-
-def _petsc_matrix(comm, layout, csr, row_scale=None, chunk=65536):
-    """PETSc AIJ from this rank's CSR rows.  The rows are scaled in place (the caller drops its
-    CSR afterwards) and in chunks, and int32 indices are passed without a copy, so the only
-    copy alive at the peak is PETSc's own."""
-    if row_scale is not None:
-        ip = csr.indptr
-        for a in range(0, csr.shape[0], chunk):
-            b = min(a + chunk, csr.shape[0])
-            csr.data[ip[a]:ip[b]] *= np.repeat(row_scale[a:b], np.diff(ip[a:b + 1]))
-    n_local, n_global = layout.n_local, layout.n_global
-    mat = PETSc.Mat().createAIJ(size=((n_local, n_global), (n_local, n_global)),
-                                csr=(np.asarray(csr.indptr, dtype=PETSc.IntType),
-                                     np.asarray(csr.indices, dtype=PETSc.IntType), csr.data), comm=comm)
-    mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
-    return mat
 
 
 def stepper_inputs(problem, M):
@@ -134,14 +117,11 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snap
     # --- set-up: particles, partition, pairs, operator --------------------------------------
     particles = build_particles(scene)
     layout = make_layout(particles, size, rank)
-    t_setup = time.perf_counter()
-    problem = build_problem(scene, particles, layout, comm)
-    t_pairs = time.perf_counter()
+    t_particles = time.perf_counter()
+    problem = build_problem(scene, particles, layout, comm, scaled_operator=explicit)
     owned = layout.owned
     heat_cap = particles.heat_capacity[owned]
-    mat = _petsc_matrix(comm, layout, problem.L, row_scale=1.0 / heat_cap if explicit else None)
-    gersh = gershgorin_local(problem.L.indptr, problem.L.data, None if explicit else heat_cap)
-    problem.L = None                                  # the PETSc matrix is the only copy kept
+    mat, gersh = problem.operator.mat, problem.operator.gershgorin
     M = mat.createVecLeft()
     M.setArray(heat_cap)
     t_assembled = time.perf_counter()
@@ -281,10 +261,10 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snap
         "end_tau": scene.tau_of_time(st.t),
         "effects": [name for name, _ in problem.effects],
         "effects_s": {name: sec for name, sec in problem.effects},
-        "timings_s": {"setup": t_setup - t_start + (t_pairs - t_setup) + (t_bound - t_assembled),
-                      "assemble": t_assembled - t_setup, "pairs_and_rows": t_pairs - t_setup,
-                      "stability_bound": t_bound - t_assembled, "solve": t_solve,
-                      "total": time.perf_counter() - t_start},
+        # non-overlapping phases; "setup" is their sum up to the time loop
+        "timings_s": {"particles": t_particles - t_start, "problem": t_assembled - t_particles,
+                      "stability_bound": t_bound - t_assembled, "setup": t_bound - t_start,
+                      "solve": t_solve, "total": time.perf_counter() - t_start},
         "energy": {"deposited_J": deposited, "absorbed_J": absorbed, "stored_J": stored,
                    "boundary_J": st.boundary_J, "relative_imbalance": imbalance,
                    "deposited_vs_absorbed": (abs(deposited - absorbed) / absorbed

@@ -101,9 +101,9 @@ def stability_bound(mat: PETSc.Mat, heat_capacity: PETSc.Vec, *, scaled: bool, i
         apply(basis[-1], w)
         a = w.dot(basis[-1])
         alphas.append(a)
-        for _ in range(2):                    # full re-orthogonalisation, twice ("twice is enough":
-            for b in basis:                   # one pass loses orthogonality geometrically here)
-                w.axpy(-w.dot(b), b)
+        for _ in range(2):                    # full (classical Gram-Schmidt) re-orthogonalisation,
+            coeffs = w.mDot(basis)            # twice ("twice is enough": one pass loses
+            w.maxpy(-np.asarray(coeffs), basis)   # orthogonality geometrically here)
         beta = w.norm()
         if beta < 1e-14 * abs(a) or it == min(iterations, n) - 1:
             betas.append(beta)

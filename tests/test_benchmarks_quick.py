@@ -55,7 +55,7 @@ def test_quick_benchmarks(tmp_path):
     for entry in su["sizes"].values():
         for phases in entry["ranks"].values():
             assert _median(phases["setup"]) > 0
-            assert _median(phases["pairs_and_rows"]) > 0
+            assert _median(phases["operator"]) > 0
     for r in ("1", "2"):
         assert 0.3 < su["growth_exponent"][r]["setup"] < 3.0
 

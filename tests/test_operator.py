@@ -1,4 +1,7 @@
 """The conduction rows: symmetry, conservation, consistency, rank independence."""
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
@@ -8,6 +11,8 @@ from sphpetsc.geometry import build_particles, wall_layers
 from sphpetsc.kernels import wendland_c2, wendland_c2_F
 from sphpetsc.partition import local_particles, make_layout, morton_order
 from sphpetsc.scene import load_scene
+
+from conftest import MPIEXEC, ROOT
 
 
 def _rows(scene, size=1, rank=0):
@@ -100,3 +105,15 @@ def test_morton_order_is_a_permutation_with_locality():
     assert np.array_equal(np.sort(perm), np.arange(5000))
     steps = np.linalg.norm(np.diff(x[perm], axis=0), axis=1).mean()
     assert steps < 0.5 * np.linalg.norm(np.diff(x, axis=0), axis=1).mean()
+
+
+@pytest.mark.parametrize("ranks", [1, 2, 3])
+@pytest.mark.parametrize("case", ["static-cuboid", "neumann-cuboid"])
+def test_petsc_operator_equals_scipy_rows(case, ranks):
+    """The streamed split-array PETSc matrix (scaled and not) holds exactly the assembled rows."""
+    cmd = [sys.executable, str(ROOT / "tests" / "operator_check.py"), case, "particles.per_side=9"]
+    if ranks > 1:
+        cmd = [str(MPIEXEC), "-n", str(ranks), *cmd]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert float(out.stdout.split()[-1]) < 1e-14
