@@ -26,6 +26,16 @@ def _save(fig, path):
     output.atomic(path, lambda p: fig.savefig(p, dpi=120, bbox_inches="tight", format="png"))
 
 
+def _finish(plt, fig, ax, path, *, xlabel, title, legend_size=7):
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("temperature rise T [K]")
+    ax.set_title(title)
+    ax.legend(fontsize=legend_size)
+    _save(fig, path)
+    plt.close(fig)
+    return path.name
+
+
 def _column(cell, depth, x0, y0, dx):
     col = (np.isfinite(depth) & (np.abs(cell[:, 0] - x0) <= 0.5 * dx * (1 + 1e-9))
            & (np.abs(cell[:, 1] - y0) <= 0.5 * dx * (1 + 1e-9)))
@@ -56,13 +66,9 @@ def make_plots(out_dir, scene, cell, x, depth, dx, snapshots, history):
             pts = np.column_stack([xs, np.full_like(xs, las.y0), np.zeros_like(xs)])
             ref = diagnostics.analytic_field(scene, pts, np.full(xs.size, float(depth[idx].min())), t)
             ax.plot((xs - cx) / w0, ref, "-", color=line.get_color(), lw=1)
-    ax.set_xlabel(r"$\xi = (x - x_{spot})/w_0$")
-    ax.set_ylabel("temperature rise T [K]")
-    ax.set_title(f"{scene.name}: surface (y = y0, top particle layer)" + (" — lines: analytic" if with_ref else ""))
-    ax.legend(fontsize=7)
-    _save(fig, out_dir / "surface_profile.png")
-    plt.close(fig)
-    files.append("surface_profile.png")
+    files.append(_finish(plt, fig, ax, out_dir / "surface_profile.png", xlabel=r"$\xi = (x - x_{spot})/w_0$",
+                         title=f"{scene.name}: surface (y = y0, top particle layer)"
+                         + (" — lines: analytic" if with_ref else "")))
 
     # depth profiles at the last output
     tau, t, T = snapshots[-1]
@@ -78,13 +84,8 @@ def make_plots(out_dir, scene, cell, x, depth, dx, snapshots, history):
             zs = np.linspace(0, zeta.max(), 200) / alpha
             pts = np.column_stack([np.full_like(zs, x[col[0], 0]), np.full_like(zs, x[col[0], 1]), -zs])
             ax.plot(alpha * zs, diagnostics.analytic_field(scene, pts, zs, t), "-", color=line.get_color(), lw=1)
-    ax.set_xlabel(r"$\zeta = \alpha \cdot$ depth")
-    ax.set_ylabel("temperature rise T [K]")
-    ax.set_title(f"{scene.name}: depth profiles at tau = {tau:g}")
-    ax.legend(fontsize=7)
-    _save(fig, out_dir / "depth_profiles.png")
-    plt.close(fig)
-    files.append("depth_profiles.png")
+    files.append(_finish(plt, fig, ax, out_dir / "depth_profiles.png", xlabel=r"$\zeta = \alpha \cdot$ depth",
+                         title=f"{scene.name}: depth profiles at tau = {tau:g}"))
 
     # beam-centre history
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
@@ -101,11 +102,6 @@ def make_plots(out_dir, scene, cell, x, depth, dx, snapshots, history):
             pts = np.array([[x[top, 0], x[top, 1], x[top, 2]]])
             ref.append(float(diagnostics.analytic_field(scene, pts, depth[[top]], t_i)[0]))
         ax.plot(tt, ref, "-", lw=1, label="analytic")
-    ax.set_xlabel(r"$\tau = 4 D t / w_0^2$")
-    ax.set_ylabel("temperature rise T [K]")
-    ax.set_title(f"{scene.name}: beam-centre temperature")
-    ax.legend(fontsize=8)
-    _save(fig, out_dir / "centre_history.png")
-    plt.close(fig)
-    files.append("centre_history.png")
+    files.append(_finish(plt, fig, ax, out_dir / "centre_history.png", xlabel=r"$\tau = 4 D t / w_0^2$",
+                         title=f"{scene.name}: beam-centre temperature", legend_size=8))
     return files

@@ -30,6 +30,7 @@ reach gets NaN: the beam does not reach it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -124,22 +125,29 @@ def beam_frame(direction):
     return d, e1, e2
 
 
+def _beam_coordinates(x, d, e1, e2):
+    """(lateral coordinates (n, 2), coordinate along the beam (n,)) of points x."""
+    return np.column_stack([x @ e1, x @ e2]), x @ d
+
+
 def entry_points(x_surface, normal_surface, x_solid_all, direction, dx):
-    """Surface particles the beam reaches first: facing it and not shadowed."""
+    """Surface particles the beam reaches first: facing it and not shadowed (no solid particle in
+    the same lateral cell lies more than half a cell further up the beam)."""
     d, e1, e2 = beam_frame(direction)
     facing = normal_surface @ d < -1e-8
     xs = x_surface[facing]
     if xs.shape[0] == 0:
         return xs
-    lat_all = np.column_stack([x_solid_all @ e1, x_solid_all @ e2])
-    s_all = x_solid_all @ d
-    lat_s = np.column_stack([xs @ e1, xs @ e2])
-    s_s = xs @ d
-    tree = cKDTree(lat_all)
-    shadowed = np.zeros(xs.shape[0], dtype=bool)
-    for k, nbrs in enumerate(tree.query_ball_point(lat_s, 0.5 * dx * (1 + 1e-9))):
-        nbrs = np.asarray(nbrs, dtype=np.int64)
-        shadowed[k] = np.any(s_all[nbrs] < s_s[k] - 0.5 * dx)
+    lat_all, s_all = _beam_coordinates(x_solid_all, d, e1, e2)
+    lat_s, s_s = _beam_coordinates(xs, d, e1, e2)
+    nbrs = cKDTree(lat_all).query_ball_point(lat_s, 0.5 * dx * (1 + 1e-9))
+    counts = np.fromiter(map(len, nbrs), dtype=np.int64, count=len(nbrs))
+    if counts.sum() == 0:
+        return xs
+    flat = np.fromiter(chain.from_iterable(nbrs), dtype=np.int64, count=int(counts.sum()))
+    starts = np.minimum(np.cumsum(counts) - counts, flat.size - 1)
+    first_up_beam = np.minimum.reduceat(s_all[flat], starts)
+    shadowed = (counts > 0) & (first_up_beam < s_s - 0.5 * dx)
     return xs[~shadowed]
 
 
@@ -149,10 +157,8 @@ def entry_depth(x, entries, direction, dx, idw_radius=6.0):
     depth = np.full(x.shape[0], np.nan)
     if entries.shape[0] == 0 or x.shape[0] == 0:
         return depth
-    lat_e = np.column_stack([entries @ e1, entries @ e2])
-    s_e = entries @ d
-    lat_x = np.column_stack([x @ e1, x @ e2])
-    s_x = x @ d
+    lat_e, s_e = _beam_coordinates(entries, d, e1, e2)
+    lat_x, s_x = _beam_coordinates(x, d, e1, e2)
     tree = cKDTree(lat_e)
     sdm = cKDTree(lat_x).sparse_distance_matrix(tree, idw_radius * dx, output_type="ndarray")
     i, j, r = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64), sdm["v"]
