@@ -22,7 +22,7 @@ from .effects import build_problem
 from .geometry import build_particles
 from .partition import make_layout
 from .scene import SceneError
-from .stepping import RunFailure, Stepper, is_explicit, stability_bound
+from .stepping import RunFailure, Stepper, auto_time_step, is_explicit, stability_bound
 
 
 class Interrupted(RuntimeError):
@@ -131,9 +131,9 @@ def _run(scene, ts_type, out_dir, allow_unstable, write_fields, plots, keep_snap
     # --- time step ---------------------------------------------------------------------------
     dt = scene.run.dt
     if dt == "auto":
-        dt = 0.9 * bound.dt_stable if explicit else 10.0 * bound.dt_stable
-        if scene.has_laser and scene.velocity > 0:
-            dt = min(dt, 0.1 * scene.laser.w0 / scene.velocity)
+        moving = scene.has_laser and scene.velocity > 0
+        dt = auto_time_step(ts_type, bound.dt_stable, scene.time_of_tau(1.0),
+                            0.1 * scene.laser.w0 / scene.velocity if moving else None)
     opts = PETSc.Options()
     if opts.hasName("ts_time_step"):
         dt = opts.getReal("ts_time_step")

@@ -39,6 +39,29 @@ def is_explicit(ts_type: str) -> bool:
     return ts_type in EXPLICIT_TYPES
 
 
+FIRST_ORDER_TYPES = ("euler", "beuler")
+AUTO_STEP_TAU = {1: 0.01, 2: 0.05}     # accuracy cap of run.dt = "auto", in units of tau
+
+
+def auto_time_step(ts_type: str, dt_stable: float, tau_unit: float, spot_step: float | None = None) -> float:
+    """run.dt = "auto": the largest step that is both stable and accurate.
+
+    * stable: 0.9 dt_stable for an explicit scheme (implicit ones have no limit);
+    * accurate: a share of the heating time scale tau_unit = w0^2 / (4 D): 1 % for first-order
+      schemes, 5 % for the others.  Measured on static-cuboid at tau = 1 (its defaults): the
+      beam-centre temperature's time-step error is +0.23 % (euler) and -0.23 % (beuler) at 0.01 and
+      +0.01 % (cn) at 0.05 (against cn at 0.002), where 0.9 dt_stable (0.67 tau, cut to 0.2 tau by
+      the outputs) gave +5.0 % (euler) and 10 dt_stable -4.4 % (beuler);
+    * a moving spot advances at most ``spot_step`` (w0 / 10) per step."""
+    order = 1 if ts_type in FIRST_ORDER_TYPES else 2
+    dt = AUTO_STEP_TAU[order] * tau_unit
+    if is_explicit(ts_type):
+        dt = min(dt, 0.9 * dt_stable)
+    if spot_step is not None:
+        dt = min(dt, spot_step)
+    return dt
+
+
 # ---------------------------------------------------------------------------------------------
 # Stability bound.
 

@@ -41,6 +41,8 @@ def _configs(quick: bool):
             if not quick and n in (31, 51) and lap == "fourth_order":
                 out.append((label + " euler 2 ranks", "sphpetsc", "static-cuboid", over, [], 2))
                 out.append((label + " euler dt=auto", "sphpetsc", "static-cuboid", over + ["run.dt='auto'"], [], 1))
+                out.append((label + " cn dt=auto", "sphpetsc", "static-cuboid", over + ["run.dt='auto'"],
+                            ["-ts_type", "cn"], 1))
                 for ts, factor in (("beuler", 10), ("cn", 10), ("bdf", 20)):
                     out.append((label + f" {ts} dt={factor}x", "sphpetsc", "static-cuboid", over,
                                 ["-ts_type", ts, "-ts_time_step", f"{5e-7 * factor:g}", "-ts_adapt_type", "none"], 1))

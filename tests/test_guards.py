@@ -56,13 +56,37 @@ def test_sigterm_leaves_only_complete_files(tmp_path):
 
 @pytest.mark.stability
 def test_dt_auto(tmp_path):
-    out = tmp_path / "auto"
-    run_cli(["static-cuboid", *TINY, "--set", "run.dt='auto'", "--set", "run.end_tau=0.2", "--out", out], check=0)
-    s = read_run(out)[0]
-    assert s["dt"] == pytest.approx(0.9 * s["dt_stable"], rel=1e-12)
+    tau_unit = 1e-5 ** 2 / 4e-7                 # w0^2 / 4D of the cases (D = 1e-7 m^2/s)
+    for ts, share in (("euler", 0.01), ("cn", 0.05)):
+        out = tmp_path / f"auto-{ts}"
+        run_cli(["static-cuboid", *TINY, "--set", "run.dt='auto'", "--set", "run.end_tau=0.2", "--out", out,
+                 "-ts_type", ts], check=0)
+        s = read_run(out)[0]
+        want = share * tau_unit
+        if ts == "euler":
+            want = min(want, 0.9 * s["dt_stable"])
+        assert s["dt"] == pytest.approx(want, rel=1e-12)
     out = tmp_path / "auto-moving"
     run_cli(["moving-cuboid", *TINY, "--set", "run.dt='auto'", "--set", "laser.nu=25", "--set", "laser.x0=-1.7e-4",
              "--set", "run.end_tau=0.2", "--out", out], check=0)
     s = read_run(out)[0]
     v = 25 * 4e-7 / 1e-5
     assert s["dt"] <= 0.1 * 1e-5 / v * (1 + 1e-12) and s["dt"] <= 0.9 * s["dt_stable"] * (1 + 1e-12)
+
+
+def test_dt_auto_is_accurate(tmp_path):
+    """"auto" must not trade accuracy for speed: its step's error in the beam-centre temperature at
+    tau = 1 stays below 0.5 % of a 20 times smaller step (euler), and cn's below 0.1 %."""
+    def centre(ts, dt):
+        out = tmp_path / f"{ts}-{dt}"
+        run_cli(["static-cuboid", "--set", "particles.per_side=15", "--set", f"run.dt={dt}", "--set",
+                 "run.end_tau=1", "--set", "run.output_every_tau=1", "--no-fields", "--out", out,
+                 "-ts_type", ts], check=0)
+        s = read_run(out)[0]
+        return s["beam_centre_history"][-1]["T"], s["dt"]
+    reference, dt_auto = centre("cn", "'auto'")
+    fine, _ = centre("cn", dt_auto / 20)
+    assert abs(reference - fine) < 1e-3 * fine
+    for ts, tol in (("euler", 5e-3), ("beuler", 5e-3)):
+        coarse, _ = centre(ts, "'auto'")
+        assert abs(coarse - fine) < tol * fine, (ts, coarse, fine)
