@@ -36,7 +36,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .kernels import KERNELS
-from .neighbours import pair_chunks
+from .neighbours import pair_chunks, rows_per_chunk
 
 CERTAIN = 0.2
 
@@ -152,7 +152,8 @@ def entry_points(x_surface, normal_surface, x_solid_all, direction, dx):
 
 
 def entry_depth(x, entries, direction, dx, idw_radius=6.0):
-    """Depth below the entry surface along the beam for points x; NaN where unreached."""
+    """Depth below the entry surface along the beam for points x; NaN where unreached.  In chunks
+    of points, so the (point, entry) pairs of one chunk are all that is alive at a time."""
     d, e1, e2 = beam_frame(direction)
     depth = np.full(x.shape[0], np.nan)
     if entries.shape[0] == 0 or x.shape[0] == 0:
@@ -160,6 +161,15 @@ def entry_depth(x, entries, direction, dx, idw_radius=6.0):
     lat_e, s_e = _beam_coordinates(entries, d, e1, e2)
     lat_x, s_x = _beam_coordinates(x, d, e1, e2)
     tree = cKDTree(lat_e)
+    chunk = rows_per_chunk(tree, lat_x, idw_radius * dx)
+    for a in range(0, x.shape[0], chunk):
+        b = min(a + chunk, x.shape[0])
+        depth[a:b] = _fitted_depth(lat_x[a:b], s_x[a:b], tree, lat_e, s_e, dx, idw_radius)
+    return depth
+
+
+def _fitted_depth(lat_x, s_x, tree, lat_e, s_e, dx, idw_radius):
+    depth = np.full(lat_x.shape[0], np.nan)
     sdm = cKDTree(lat_x).sparse_distance_matrix(tree, idw_radius * dx, output_type="ndarray")
     i, j, r = sdm["i"].astype(np.int64), sdm["j"].astype(np.int64), sdm["v"]
     # exact lateral coincidence: sparse_distance_matrix omits zero distances, so add them
@@ -173,7 +183,7 @@ def entry_depth(x, entries, direction, dx, idw_radius=6.0):
     front = s_e[j] <= s_x[i] + idw_radius * dx
     i, j, r = i[front], j[front], r[front]
     w = 1.0 / np.sqrt(r * r + (0.5 * dx) ** 2)
-    n = x.shape[0]
+    n = lat_x.shape[0]
     wsum = np.bincount(i, weights=w, minlength=n)
     reach = wsum > 0
     # Inverse-distance-weighted least squares: fit s = c0 + c1 u + c2 v + c3 u^2 + c4 uv + c5 v^2

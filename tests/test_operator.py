@@ -117,3 +117,17 @@ def test_petsc_operator_equals_scipy_rows(case, ranks):
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert float(out.stdout.split()[-1]) < 1e-14
+
+
+@pytest.mark.parametrize("h_ratio", [1.5, 2.5])
+def test_pair_chunks_bounded_by_pairs_not_rows(h_ratio):
+    """A chunk holds about the requested number of pairs whatever the kernel width (the wide
+    kernel's temporaries once made the hemisphere's set-up peak at 1.7 GB for 74k particles)."""
+    from sphpetsc.neighbours import pair_chunks
+    s = load_scene("neumann-cuboid", ["particles.per_side=31", f"sph.h_ratio={h_ratio}"])
+    p = build_particles(s)
+    target = 300_000
+    sizes = [i.size for _, _, i, _, _ in pair_chunks(p.x, p.n, 2 * s.h, pairs=target)]
+    assert len(sizes) > 3
+    assert max(sizes) <= target
+    assert np.median(sizes) >= 0.5 * target
