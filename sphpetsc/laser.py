@@ -91,8 +91,9 @@ def _sampled_fraction(u, centre, w, nodes, dx):
     out = np.empty(u.shape)
     for wv in np.unique(w):
         sel = w == wv
-        samples = np.exp(-((nodes - centre) / wv) ** 2)
-        norm = _fraction(lo, hi, centre, wv) / samples.sum()
+        total = np.exp(-((nodes - centre) / wv) ** 2).sum()
+        # a spot far off the lattice: every sample underflows, and so does its share
+        norm = _fraction(lo, hi, centre, wv) / total if total > 0 else 0.0
         out[sel] = np.exp(-((u[sel] - centre) / wv) ** 2) * norm
     return out
 
@@ -112,6 +113,19 @@ class Deposition:
             return _fraction(u - half, u + half, centre, w)
         return _sampled_fraction(u, centre, w, self.nodes[axis], self.dx)
 
+    def _lateral_averaged(self, u, centres, weights, w):
+        """sum_k weights_k * _lateral(0, u, centres_k, w): all time nodes at once."""
+        c = np.asarray(centres, dtype=float)[:, None]
+        if self.nodes is None:
+            half = 0.5 * self.dx
+            return weights @ _fraction(u[None, :] - half, u[None, :] + half, c, w)
+        nodes = self.nodes[0]
+        lo, hi = nodes.min() - 0.5 * self.dx, nodes.max() + 0.5 * self.dx
+        total = np.exp(-((nodes[None, :] - c) / w) ** 2).sum(axis=1)
+        share = _fraction(lo, hi, c[:, 0], w)
+        norm = np.divide(share, total, out=np.zeros_like(share), where=total > 0)   # see _sampled_fraction
+        return (weights * norm) @ np.exp(-((u[None, :] - c) / w) ** 2)
+
     def _constant_radius_factors(self, beam):
         """P * along(depth) * fy(y) per reached particle, the distinct lateral x positions and each
         particle's index into them: all that does not change while a constant-radius spot moves."""
@@ -122,26 +136,43 @@ class Deposition:
             along = np.exp(-beam.alpha * np.maximum(d - half, 0.0)) - np.exp(-beam.alpha * (d + half))
             fy = self._lateral(1, lat[:, 1], beam.y0, beam.w0)
             x, x_index = np.unique(lat[:, 0], return_inverse=True)
+            x_index = x_index.ravel()
+            factor = beam.power * along * fy
             self._fixed.clear()
-            self._fixed.update(beam=beam, reach=reach, x=x, x_index=x_index.ravel(),
-                               factor=beam.power * along * fy)
+            self._fixed.update(beam=beam, reach=reach, everywhere=reach.size == self.depth.size, x=x,
+                               x_index=x_index, factor=factor,
+                               factor_per_x=np.bincount(x_index, weights=factor, minlength=x.size))
         return self._fixed
 
     def power(self, beam: Beam, t0: float, t1: float) -> np.ndarray:
         """Power [W] each particle receives, averaged over [t0, t1]."""
+        out = np.empty(self.depth.shape)
+        self.fill(beam, t0, t1, out)
+        return out
+
+    def fill(self, beam: Beam, t0: float, t1: float, out: np.ndarray) -> float:
+        """power() written into ``out`` (e.g. a PETSc Vec's array); returns its sum, W."""
+        if beam.caustic:
+            out[:] = self._caustic_power(beam, t0, t1)
+            return float(out.sum())
+        # fx depends on the lateral x alone: evaluated on the distinct x positions (one per
+        # lattice plane across the motion) and gathered, so a moving spot costs two passes over
+        # the particles per step rather than n evaluations of erf or exp.
+        fixed = self._constant_radius_factors(beam)
+        times, tw = beam.time_nodes(t0, t1)
+        fx = self._lateral_averaged(fixed["x"], beam.centre(times)[0], tw, beam.w0)
+        if fixed["everywhere"]:
+            np.take(fx, fixed["x_index"], out=out)
+            out *= fixed["factor"]
+        else:
+            out[:] = 0.0
+            out[fixed["reach"]] = fixed["factor"] * fx[fixed["x_index"]]
+        return float(fx @ fixed["factor_per_x"])
+
+    def _caustic_power(self, beam: Beam, t0: float, t1: float) -> np.ndarray:
+        """The caustic radius: alpha exp(-alpha s) fx(w(s)) fy(w(s)) integrated over each cell's depth."""
         out = np.zeros(self.depth.shape)
         times, tw = beam.time_nodes(t0, t1)
-        if not beam.caustic:
-            # fx depends on the lateral x alone: evaluated on the distinct x positions (one per
-            # lattice plane across the motion) and gathered, so a moving spot costs O(n) memory
-            # traffic per step rather than n evaluations of erf or exp.
-            fixed = self._constant_radius_factors(beam)
-            fx = np.zeros(fixed["x"].shape)
-            for t, wt in zip(times, tw):
-                cx, _ = beam.centre(t)
-                fx += wt * self._lateral(0, fixed["x"], cx, beam.w0)
-            out[fixed["reach"]] = fixed["factor"] * fx[fixed["x_index"]]
-            return out
         reach = np.isfinite(self.depth)
         if not reach.any():
             return out
@@ -150,7 +181,6 @@ class Deposition:
         half = 0.5 * self.dx
         top = np.maximum(d - half, 0.0)
         bot = d + half
-        # Caustic: integrate alpha exp(-alpha s) fx(w(s)) fy(w(s)) over the cell's depth range.
         mid, hw = 0.5 * (top + bot), 0.5 * (bot - top)
         acc = np.zeros(d.shape)
         for node, wnode in zip(_DEPTH_NODES, _DEPTH_WEIGHTS):

@@ -49,17 +49,25 @@ def _gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
     return out
 
 
-def stepper_inputs(problem, M):
-    """The Stepper's view of the physics: the source callable (t0, t1) -> W per owned particle
-    (None without a laser; ``.moving`` tells whether it changes with time) and the wall coupling
-    as a Vec (None without Dirichlet walls)."""
-    source = None
-    if problem.scene.has_laser:
-        dep, beam = problem.deposition, problem.beam
+class BeamSource:
+    """The Stepper's source: (t0, t1) -> W per owned particle, averaged over the step; ``fill``
+    writes it into a given array (the source Vec's) and returns the local total, where the
+    deposition can do so without a temporary."""
 
-        def source(t0, t1):
-            return dep.power(beam, t0, t1)
-        source.moving = beam.moving
+    def __init__(self, deposition, beam):
+        self.deposition, self.beam = deposition, beam
+        self.moving = beam.moving
+        if hasattr(deposition, "fill"):
+            self.fill = lambda t0, t1, out: deposition.fill(beam, t0, t1, out)
+
+    def __call__(self, t0, t1):
+        return self.deposition.power(self.beam, t0, t1)
+
+
+def stepper_inputs(problem, M):
+    """The Stepper's view of the physics: the source (BeamSource, None without a laser) and the
+    wall coupling as a Vec (None without Dirichlet walls)."""
+    source = BeamSource(problem.deposition, problem.beam) if problem.scene.has_laser else None
     wall_diag = None
     if problem.wall_diag is not None:
         wall_diag = M.duplicate()

@@ -1,4 +1,6 @@
 """Deposition: energy-conserving by construction, for static, moving and caustic beams."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -47,3 +49,20 @@ def test_caustic_is_wider_deeper():
     r2 = (cell[:, 0] + 1.5e-4) ** 2 + cell[:, 1] ** 2          # the spot starts at x0 = -1.5e-4
     axis = deep & (r2 == r2[deep].min())
     assert S1[axis][0] < S0[axis][0]
+
+
+@pytest.mark.parametrize("point_mode", [False, True])
+@pytest.mark.parametrize("radius", ["constant", "caustic"])
+def test_spot_far_off_the_body_deposits_nothing(point_mode, radius):
+    """A spot far off the lattice (scenes refuse one, the library must not care): once every Gaussian
+    sample underflows, the point-sample normalisation was 0/0 and the source NaN."""
+    s = load_scene("moving-cuboid", ["particles.per_side=11", f"laser.radius='{radius}'"])
+    p = build_particles(s)
+    cell = p.cell[:p.n_solid]
+    nodes = tuple(np.unique(cell[:, a]) for a in (0, 1)) if point_mode else None
+    dep = Deposition(lateral=cell[:, :2], depth=-cell[:, 2], dx=p.dx, nodes=nodes)
+    beam = dataclasses.replace(Beam.from_scene(s), x0=-1e-2)          # 1000 w0 away
+    out = np.full(cell.shape[0], np.nan)
+    assert dep.fill(beam, 0.0, 5e-7, out) == 0.0
+    assert np.all(out == 0.0)
+    assert np.all(dep.power(beam, 1e-6, 1.5e-6) == 0.0)
