@@ -108,10 +108,11 @@ def test_morton_order_is_a_permutation_with_locality():
 
 
 @pytest.mark.parametrize("ranks", [1, 2, 3])
-@pytest.mark.parametrize("case", ["static-cuboid", "neumann-cuboid"])
+@pytest.mark.parametrize("case", [("static-cuboid",), ("neumann-cuboid", "sph.surface_treatment='mirror'")],
+                         ids=["walls", "mirror"])
 def test_petsc_operator_equals_scipy_rows(case, ranks):
     """The streamed split-array PETSc matrix (scaled and not) holds exactly the assembled rows."""
-    cmd = [sys.executable, str(ROOT / "tests" / "operator_check.py"), case, "particles.per_side=9"]
+    cmd = [sys.executable, str(ROOT / "tests" / "operator_check.py"), *case, "particles.per_side=9"]
     if ranks > 1:
         cmd = [str(MPIEXEC), "-n", str(ranks), *cmd]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)

@@ -43,11 +43,16 @@ def test_dirichlet_run_summary_and_files(tmp_path):
     assert summary["dt"] < summary["dt_stable"]
 
 
-def test_ranks_give_identical_temperatures(tmp_path):
+@pytest.mark.parametrize("treatment", [[], ["--set", "sph.surface_treatment='mirror'", "--set", "sph.h_ratio=1.5"],
+                                       ["--set", "sph.surface_treatment='corrected'", "--set",
+                                        "sph.laplacian='fourth_order'", "--set", "sph.h_ratio=1.5"]],
+                         ids=["plain", "mirror", "corrected+fourth_order"])
+def test_ranks_give_identical_temperatures(tmp_path, treatment):
     Ts = []
     for ranks in (1, 2, 3):
         out = tmp_path / f"r{ranks}"
-        run_cli(["static-cuboid", *SMALL, "--set", "run.end_tau=0.2", "--out", out], ranks=ranks, check=0)
+        run_cli(["static-cuboid", *SMALL, *treatment, "--set", "run.end_tau=0.2", "--out", out], ranks=ranks,
+                check=0)
         summary, final = read_run(out)
         assert summary["ranks"] == ranks
         Ts.append(final["T"])

@@ -49,6 +49,20 @@ def test_detected_depth_on_cuboid_top_equals_geometry(tmp_path):
     assert summary["energy"]["deposited_vs_absorbed"] < 1e-10
 
 
+def test_hemisphere_corrected_identical_on_1_and_3_ranks(tmp_path):
+    """The tangent-plane ghosts use surface particles of every rank: the operator must not care."""
+    Ts = []
+    for ranks in (1, 3):
+        out = tmp_path / f"c{ranks}"
+        run_cli(["hemisphere", "--set", "particles.per_side=19", "--set", "sph.surface_treatment='corrected'",
+                 "--set", "sph.laplacian='fourth_order'", "--set", "sph.h_ratio=1.5", "--set", "run.end_tau=0.2",
+                 "--no-fields", "--quiet", "--out", out], ranks=ranks, check=0)
+        s, f = read_run(out)
+        assert s["energy"]["relative_imbalance"] < 1e-10
+        Ts.append(f["T"])
+    assert np.max(np.abs(Ts[1] - Ts[0])) <= 1e-12 * np.abs(Ts[0]).max()
+
+
 def test_hemisphere_identical_on_1_2_3_ranks(tmp_path):
     res = []
     for ranks in (1, 2, 3):
