@@ -39,6 +39,7 @@ from .kernels import KERNELS
 from .neighbours import pair_chunks, rows_per_chunk
 
 CERTAIN = 0.2
+SCAN_MARGIN = 1e-9
 
 
 @dataclass(frozen=True)
@@ -104,9 +105,13 @@ def detect(x_local, vol_local, solid_local, n_rows, *, h, dx, kernel="wendland_c
         rba = x_local[b] - x_local[a]
         n_a = normal[a]
         target = x_local[a] + H * n_a
-        far = (dist >= np.sqrt(2) * H) & (np.linalg.norm(x_local[b] - target, axis=1) < H)
+        # A lattice puts neighbours exactly on the scan region's boundary (on the cone, on the
+        # sphere, and at sqrt(2) H, where the two meet); there round-off in the normal (1e-13 dx
+        # of noise flipped 3 flags of the default hemisphere) would decide.  A neighbour on the
+        # boundary does not block, with a margin far above round-off.
+        far = (dist >= np.sqrt(2) * H) & (np.linalg.norm(x_local[b] - target, axis=1) < H * (1 - SCAN_MARGIN))
         cosang = np.einsum("ij,ij->i", n_a, rba) / np.maximum(dist, 1e-300)
-        near = (dist < np.sqrt(2) * H) & (cosang > np.cos(params.angle))
+        near = (dist < np.sqrt(2) * H) & (cosang > np.cos(params.angle) + SCAN_MARGIN)
         hit = far | near
         blocked[np.unique(a[hit])] = True
     flag = candidate & ~blocked

@@ -87,3 +87,17 @@ def test_hemisphere_identical_on_1_2_3_ranks(tmp_path):
         assert np.allclose(f["normal"], f1["normal"], rtol=0, atol=1e-12)
         assert np.allclose(f["depth"][sol], f1["depth"][sol], rtol=1e-12, atol=0)
         assert np.max(np.abs(f["T"] - f1["T"])) <= 1e-12 * np.abs(f1["T"]).max()
+
+
+def test_detection_is_not_decided_by_round_off():
+    """A lattice puts neighbours exactly on the scan region's boundary; the flags must not depend on
+    the last bits of the positions (1e-13 dx of noise flipped 3 flags of the default hemisphere)."""
+    from sphpetsc.partition import local_particles, make_layout
+    s = load_scene("hemisphere", ["particles.per_side=37"])
+    p = build_particles(s)
+    lay = make_layout(p, 1, 0)
+    ids = local_particles(p, lay, 2 * s.h)
+    x = p.x[ids]
+    noise = np.random.default_rng(0).standard_normal(x.shape) * 1e-11 * p.dx
+    a, b = (surface.detect(y, p.volume[ids], ~p.wall[ids], lay.n_local, h=s.h, dx=p.dx) for y in (x, x + noise))
+    assert np.array_equal(a.flag, b.flag)
