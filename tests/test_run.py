@@ -87,3 +87,15 @@ def test_other_ts_types_run(tmp_path, ts):
 def test_cases_lists_builtin(tmp_path):
     proc = run_cli(["cases"], check=0)
     assert "static-cuboid" in proc.stdout and "neumann-cuboid" in proc.stdout
+
+
+@pytest.mark.parametrize("case", ["static-cuboid", "moving-cuboid", "hemisphere"])
+def test_plots_are_written(tmp_path, case):
+    """--plots: the three figures, as PNG files, with and without the analytic reference."""
+    out = tmp_path / case
+    run_cli([case, "--set", "particles.per_side=11", "--set", "run.end_tau=0.4", "--no-fields", "--plots",
+             "--quiet", "--out", out], check=0)
+    summary, _ = read_run(out)
+    assert sorted(summary["plots"]) == ["centre_history.png", "depth_profiles.png", "surface_profile.png"]
+    for name in summary["plots"]:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
