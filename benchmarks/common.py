@@ -6,27 +6,20 @@ import json
 import os
 import platform
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+from sphpetsc.study import MPIEXEC, run_command  # noqa: F401  (MPIEXEC: for the other benchmarks)
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).resolve().parent / "results"
-MPIEXEC = Path(sys.executable).parent / "mpiexec"
 
 
 def run_case(case, overrides=(), ranks=2, petsc=(), module="sphpetsc", extra=()):
     """Run one case; returns its summary.json as a dict."""
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", module, case, "--out", tmp, *extra]
-        if module == "sphpetsc":
-            cmd += ["--no-fields", "--quiet"]
-        for o in overrides:
-            cmd += ["--set", o]
-        cmd += list(petsc)
-        if ranks > 1:
-            cmd = [str(MPIEXEC), "-n", str(ranks), *cmd]
+        cmd = run_command(module, case, tmp, overrides, [*extra, *petsc], ranks)
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
         if proc.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")

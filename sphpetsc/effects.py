@@ -63,10 +63,14 @@ class Effect:
         raise NotImplementedError
 
 
+def _detects_depth(scene) -> bool:
+    """The beam-entry depth comes from the detected surface (not from a declared flat top)."""
+    return scene.has_laser and (scene.laser.depth == "detect" or
+                                (scene.laser.depth == "auto" and scene.geometry.shape != "cuboid"))
+
+
 def _needs_detection(scene) -> bool:
-    depth = scene.has_laser and (scene.laser.depth == "detect" or
-                                 (scene.laser.depth == "auto" and scene.geometry.shape != "cuboid"))
-    return depth or scene.sph.surface_treatment == "corrected"
+    return _detects_depth(scene) or scene.sph.surface_treatment == "corrected"
 
 
 class SurfaceDetection(Effect):
@@ -156,8 +160,7 @@ class DetectedDepth(Effect):
 
     @staticmethod
     def active(scene):
-        return scene.has_laser and (scene.laser.depth == "detect" or
-                                    (scene.laser.depth == "auto" and scene.geometry.shape != "cuboid"))
+        return _detects_depth(scene)
 
     def build(self, p):
         from . import surface

@@ -223,6 +223,11 @@ class ColumnNormalised:
         out[reach] = raw[reach] * scale[self.column[reach]]
         return out
 
+    def fill(self, beam, t0, t1, out) -> float:
+        """power() written into ``out``; returns its sum (this rank's), W."""
+        out[:] = self.power(beam, t0, t1)
+        return float(out.sum())
+
     def absorbed(self, beam, t0, t1):
         return float(self.ideal.power(beam, t0, t1).sum())
 

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
+from .stepping import gershgorin_local
+
 
 @dataclass
 class Operator:
@@ -64,12 +66,8 @@ def petsc_operator(comm, layout, blocks, heat_capacity: np.ndarray, *, scaled: b
         counts = np.diff(csr.indptr)
         if scaled:
             csr.data *= np.repeat(1.0 / heat_capacity[a:b], counts)
-        row_sums = np.add.reduceat(np.abs(csr.data), csr.indptr[:-1]) if csr.nnz else np.zeros(b - a)
-        row_sums[counts == 0] = 0.0
-        if not scaled:
-            row_sums /= heat_capacity[a:b]
-        if row_sums.size:
-            gershgorin = max(gershgorin, float(row_sums.max()))
+        row_capacity = None if scaled else heat_capacity[a:b]
+        gershgorin = max(gershgorin, gershgorin_local(csr.indptr, csr.data, row_capacity))
         own = (csr.indices >= rstart) & (csr.indices < rend)
         row = np.repeat(np.arange(b - a), counts)
         # grow to this chunk's density extrapolated over the rows still to come (2 % slack)

@@ -50,18 +50,12 @@ def _gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
 
 
 class BeamSource:
-    """The Stepper's source: (t0, t1) -> W per owned particle, averaged over the step; ``fill``
-    writes it into a given array (the source Vec's) and returns the local total, where the
-    deposition can do so without a temporary."""
+    """The Stepper's source: ``fill(t0, t1, out)`` writes the power per owned particle [W], averaged
+    over the step, into ``out`` (the source Vec's array) and returns this rank's total."""
 
     def __init__(self, deposition, beam):
-        self.deposition, self.beam = deposition, beam
         self.moving = beam.moving
-        if hasattr(deposition, "fill"):
-            self.fill = lambda t0, t1, out: deposition.fill(beam, t0, t1, out)
-
-    def __call__(self, t0, t1):
-        return self.deposition.power(self.beam, t0, t1)
+        self.fill = lambda t0, t1, out: deposition.fill(beam, t0, t1, out)
 
 
 def stepper_inputs(problem, M):

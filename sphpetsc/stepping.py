@@ -176,7 +176,7 @@ class Stepper:
         self.comm = comm
         self.mat = mat                        # A = M^-1 L (explicit) or L (implicit)
         self.M = heat_capacity                # Vec, J/K
-        self.source = source                  # callable (t0, t1) -> local array of W [.fill(t0, t1, out)], or None
+        self.source = source                  # .fill(t0, t1, out) -> local W, .moving; or None
         self.wall_diag = wall_diag            # Vec or None: boundary power = wall_diag . (T - T_w)
         self.wall_temperature = wall_temperature
         self.ts_type = ts_type
@@ -241,7 +241,7 @@ class Stepper:
         ts.setFromOptions()
         ts.setErrorIfStepFails(False)
         self.ts = ts
-        if self.source is not None and not getattr(self.source, "moving", True):
+        if self.source is not None and not self.source.moving:
             self._set_source(0.0, self.dt)
             self._static_source = True
 
@@ -249,13 +249,10 @@ class Stepper:
         if self.source is None:
             self.S.set(0.0)
             power = 0.0
-        elif hasattr(self.source, "fill"):              # straight into the Vec, no copy
-            with self.S as array:
+        else:
+            with self.S as array:                       # straight into the Vec, no copy
                 local = self.source.fill(t0, t1, array)
             power = self.comm.allreduce(local)
-        else:
-            self.S.setArray(self.source(t0, t1))
-            power = self.S.sum()
         self.q.pointwiseMult(self.S, self.Minv)
         self.state.source_power = power
 

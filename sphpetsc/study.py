@@ -56,16 +56,23 @@ def _configs(quick: bool):
     return out
 
 
+def run_command(module, case, out, overrides=(), extra=(), ranks=1):
+    """The command line that runs ``case`` with ``module`` (sphpetsc or reference_fem) into ``out``,
+    as a user would type it: --set overrides, then extra (PETSc) options; under mpiexec for ranks > 1."""
+    cmd = [sys.executable, "-m", module, case, "--out", str(out)]
+    if module == "sphpetsc":
+        cmd += ["--no-fields", "--quiet"]
+    for o in overrides:
+        cmd += ["--set", o]
+    cmd += list(extra)
+    if ranks > 1:
+        cmd = [str(MPIEXEC), "-n", str(ranks), *cmd]
+    return cmd
+
+
 def _run(module, case, overrides, extra, ranks):
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", module, case, "--out", tmp]
-        if module == "sphpetsc":
-            cmd += ["--no-fields", "--quiet"]
-        for o in overrides:
-            cmd += ["--set", o]
-        cmd += list(extra)
-        if ranks > 1:
-            cmd = [str(MPIEXEC), "-n", str(ranks), *cmd]
+        cmd = run_command(module, case, tmp, overrides, extra, ranks)
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True)
         wall = time.perf_counter() - t0

@@ -19,8 +19,7 @@ The beam-entry depth: particles are projected onto the plane orthogonal to the b
 particles that face the beam (n . d < 0) and are not shadowed (no solid particle in front of them
 within half a spacing of the beam line through them) are the entry points; each particle's depth
 is its own distance along the beam minus the entry surface's distance on its beam line, plus dx/2
-because the
-body's surface is half a cell beyond the surface particles' centres (SPEC 5.5).  The entry surface
+because the body's surface is half a cell beyond the surface particles' centres (SPEC 5.5).  The entry surface
 is an inverse-distance-weighted quadratic least-squares fit to the entry points within
 ``idw_radius`` (6 dx by default) in the plane: the paper's plain IDW mean over 3 dx is biased by
 the surface's curvature and sees a lattice terrace as flat.  A particle with no entry point in
