@@ -1,8 +1,9 @@
-"""``python -m benchmarks [--quick] [--results DIR]``: the performance suite (benchmarks.performance).
-The paper-accuracy study is separate: ``python -m benchmarks.paper_accuracy``."""
+"""``python -m benchmarks [--quick] [--results DIR]``: the performance suite
+(benchmarks.performance).  The accuracy benchmarks are separate: ``python -m
+benchmarks.accuracy.paper_accuracy``, ``... .convergence`` and so on."""
 
 import sys
 
-from .performance import main
+from .performance.suite import main
 
 sys.exit(main())

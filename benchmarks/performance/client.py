@@ -1,4 +1,4 @@
-"""Parent side of benchmarks.worker: start a worker (under mpiexec for > 1 rank), send commands,
+"""Parent side of benchmarks.performance.worker: start a worker (under mpiexec for > 1 rank), send commands,
 read the answers.  Several workers can be alive at once, so their timings are taken in turns."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import subprocess
 import sys
 import threading
 
-from .common import MPIEXEC, ROOT
+from ..common import MPIEXEC, ROOT
 
 
 class WorkerError(RuntimeError):
@@ -17,7 +17,7 @@ class WorkerError(RuntimeError):
 
 
 class Worker:
-    def __init__(self, overrides, ranks=1, case="static-cuboid", module="benchmarks.worker",
+    def __init__(self, overrides, ranks=1, case="static-cuboid", module="benchmarks.performance.worker",
                  extra=(), timeout=None):
         cmd = [sys.executable, "-m", module, "--case", case]
         for o in overrides:

@@ -2,14 +2,14 @@
 analytic solution at tau = 0.2 ... 4.0 for 31, 41 and 51 particles per side (h_ratio 2.5), and
 the h_ratio sweep at 51 per side.  Plain SPH (surface_treatment = "none"): the reference mode.
 
-    python -m benchmarks.paper_accuracy [--quick]
+    python -m benchmarks.accuracy.paper_accuracy [--quick]
 """
 
 from __future__ import annotations
 
 import argparse
 
-from .common import record, run_case
+from ..common import record, run_case
 
 PAPER_MAX = {31: (17.1, 2.0), 41: (13.7, 1.8), 51: (11.6, 1.4)}
 PAPER_H = {1.5: (6.2, 1.0), 2.75: (12.9, 1.4)}

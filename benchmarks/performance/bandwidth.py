@@ -6,7 +6,7 @@ STREAM's 3.  The triad here works in cache-sized blocks: ``tmp = s*c[blk]`` stay
 and the bandwidth is counted as STREAM counts it: 24 bytes per element (the write-allocate read
 of a is not counted).  The naive two-pass numpy triad is reported too, for reference.
 
-    python -m benchmarks.bandwidth [--n 2e7] [--repeats 7]
+    python -m benchmarks.performance.bandwidth [--n 2e7] [--repeats 7]
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 the flat (Neumann) cuboid and the hemisphere on its base, with constant radius w0 and with the
 caustic w(z).  One command, recorded as JSON + a table + one PNG figure:
 
-    python -m benchmarks.hemisphere_vs_cuboid [--per-side 37] [--end-tau 1]
+    python -m benchmarks.accuracy.hemisphere_vs_cuboid [--per-side 37] [--end-tau 1]
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import MPIEXEC, RESULTS, ROOT, record
+from ..common import MPIEXEC, RESULTS, ROOT, record
 
 
 def _run(case, overrides, ranks):

@@ -2,7 +2,7 @@
 eq. 10 surface error at tau = 1 (and the maximum over tau <= end) for 21, 31, 41, 51 per side,
 per surface treatment / Laplacian; order = -d log(err) / d log(per_side) (least squares and per pair).
 
-    python -m benchmarks.convergence [--treatments corrected mirror none] [--h 1.5] [--end-tau 4]
+    python -m benchmarks.accuracy.convergence [--treatments corrected mirror none] [--h 1.5] [--end-tau 4]
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import argparse
 
 import numpy as np
 
-from .common import record, run_case
+from ..common import record, run_case
 
 
 def main(argv=None):

@@ -2,7 +2,7 @@
 order, as ``sphpetsc.solver.run``) and then answers timing commands, so that several engines can
 be timed side by side, in turns, on the same matrix and the same steps.
 
-    [mpiexec -n R] python -m benchmarks.worker --set particles.per_side=51 --set sph.h_ratio=1.5
+    [mpiexec -n R] python -m benchmarks.performance.worker --set particles.per_side=51 --set sph.h_ratio=1.5
 
 Commands arrive on stdin, one JSON object a line (rank 0 reads and broadcasts); each answer is one
 line ``@@ {json}`` on stdout (rank 0).  Commands ("op"):
@@ -14,10 +14,10 @@ line ``@@ {json}`` on stdout (rank 0).  Commands ("op"):
 * ``mult`` ``n``: ``n`` bare ``mat.mult`` calls;
 * ``scipy`` ``steps`` (1 rank): the plain scipy loop ``T = T + dt*(A@T + q)`` on the same matrix;
 * ``pysph_init`` ``integrator`` / ``pysph`` ``steps`` ``integrator`` (1 rank): PySPH on the same
-  particles (benchmarks.pysph_engine), integrator "default" or "static";
+  particles (benchmarks.performance.pysph_engine), integrator "default" or "static";
 * ``compare``: the engines' temperatures against the TS one (each must have taken the same steps);
 * ``lexmult`` ``n`` (1 rank): MatMults of the same operator in slab-lexicographic order;
-* ``triad`` ``n``: the STREAM-style triad (benchmarks.bandwidth) on all ranks at once;
+* ``triad`` ``n``: the STREAM-style triad (benchmarks.performance.bandwidth) on all ranks at once;
 * ``reset``: every engine back to T = 0, t = 0;  ``save_T`` ``path``: the TS temperatures (row
   order) to a .npy file;  ``size_info``: particle counts;
 * ``mem``: peak and current resident memory per rank;  ``quit``.
@@ -236,7 +236,7 @@ class Worker:
         return out
 
     def op_triad(self, n, repeats=1):
-        """The blocked numpy triad on every rank at once (benchmarks.bandwidth); bandwidth of all
+        """The blocked numpy triad on every rank at once (benchmarks.performance.bandwidth); bandwidth of all
         ranks together = bytes moved by all / the slowest rank's time, best of ``repeats``."""
         from .bandwidth import Triad
         if self._triad is None or self._triad.n != n:

@@ -2,14 +2,14 @@
 analytic solution at tau = 0.2 and 1.0 for nu = 2.5, 7.5, 25 at 31 and 51 per side, next to the
 static error at the same resolution and h (the acceptance: nu = 25 within 1.5 x static).
 
-    python -m benchmarks.moving_accuracy [--quick] [--sizes 31 51]
+    python -m benchmarks.accuracy.moving_accuracy [--quick] [--sizes 31 51]
 """
 
 from __future__ import annotations
 
 import argparse
 
-from .common import record, run_case
+from ..common import record, run_case
 
 
 def main(argv=None):

@@ -2,7 +2,7 @@
 difference at tau = 1 and the eq. 10-form differences, for the static cuboid and the hemisphere
 (51-per-side-equivalent spacing: 61 per side on its 12 w0 base), per surface treatment.
 
-    python -m benchmarks.fem_comparison
+    python -m benchmarks.accuracy.fem_comparison
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .common import MPIEXEC, ROOT, record
+from ..common import MPIEXEC, ROOT, record
 
 RUNS = [
     ("static-cuboid", "plain (paper defaults)", []),

@@ -5,7 +5,7 @@ bound, PETSc TS against a plain scipy loop and against PySPH, set-up cost and it
     python -m benchmarks [--quick] [--results DIR]
 
 Every figure is the median of repeats with its min/max.  Comparisons are taken side by side:
-the engines being compared live in worker processes (benchmarks.worker) that are alive at the
+the engines being compared live in worker processes (benchmarks.performance.worker) that are alive at the
 same time and are timed in turns, round after round (the order rotating), so a change in the
 machine's load affects each alike.  The bandwidth that sets the bound is measured in the same
 worker, in the same rounds, as the step it bounds.
@@ -31,7 +31,7 @@ import numpy as np
 from . import bandwidth
 from .bandwidth import summary
 from .client import Worker
-from .common import MPIEXEC, RESULTS, ROOT, machine
+from ..common import MPIEXEC, RESULTS, ROOT, machine
 
 H15 = "sph.h_ratio=1.5"
 
@@ -385,7 +385,7 @@ def section_run(cfg):
     runs = []
     for r in range(cfg["run_repeats"]):
         log(f"1e6 run to tau = 1 on 2 ranks: {r + 1}/{cfg['run_repeats']}")
-        cmd = [str(MPIEXEC), "-n", "2", sys.executable, "-m", "benchmarks.run_driver"]
+        cmd = [str(MPIEXEC), "-n", "2", sys.executable, "-m", "benchmarks.performance.run_driver"]
         for o in overrides:
             cmd += ["--set", o]
         env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")

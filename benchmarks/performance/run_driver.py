@@ -1,7 +1,7 @@
 """One whole run through ``sphpetsc.solver.run`` (what the command line does, without writing
 files), then each rank's peak resident memory.
 
-    mpiexec -n 2 python -m benchmarks.run_driver --set particles.per_side=126 ...
+    mpiexec -n 2 python -m benchmarks.performance.run_driver --set particles.per_side=126 ...
 
 Prints one line ``@@ {json}`` (rank 0): wall time, the summary's timings and steps, and
 VmHWM / VmRSS of every rank (KiB) together with ru_maxrss.
