@@ -17,6 +17,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from .path import LinearPath
+
 FACES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
 CASES_DIR = Path(__file__).resolve().parent / "cases"
 
@@ -323,6 +325,11 @@ class Scene:
         if self.laser.nu > 0:
             return self.laser.nu * 4.0 * self.material.diffusivity / self.laser.w0
         return self.laser.velocity
+
+    @property
+    def path(self):
+        """The spot's path (path.LinearPath): its centre at any time."""
+        return LinearPath(self.laser.x0, self.laser.y0, self.velocity)
 
     @property
     def end_time(self) -> float:
