@@ -11,22 +11,28 @@ shrinks by 2**(-1/2) per level, plus the order between successive levels); the o
 describe the finest level.  Negative levels need the ``=`` form: ``--refine-study=-2,-1``.
 
 Every bad option, scene key or unsupported scene is one line on stderr and exit code 2.
-Files are written under a temporary name and renamed when complete, so a reader never sees
-a half-written summary.
+The summary is written by :func:`sphpetsc.output.write_json` (a temporary name renamed when
+complete, so a reader never sees a half-written summary; non-finite numbers become null).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import sys
 import time
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+
+from sphpetsc.output import write_json
+from sphpetsc.reference import analytic_applies
+from sphpetsc.scene import SceneError, load_scene
+
+from . import errors, linsolve
+from .solver import solve
+from .source import beam_along_minus_z, entry_height
 
 PROG = "python -m reference_fem"
 
@@ -76,32 +82,13 @@ def build_parser():
     return p
 
 
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"cannot serialise {type(o).__name__}")
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=2, default=_json_default, allow_nan=True)
-        fh.write("\n")
-    os.replace(tmp, path)
-
-
 def run_one(scene, *, order, level, dt, solver="auto"):
     """Solve and evaluate; returns the summary dict (without case/method)."""
-    from . import errors
-    from .solver import solve
-    from .source import entry_height, spot_centre
-
-    times = [scene.time_of_tau(tau) for tau in scene.output_taus]
-    xc, yc = spot_centre(scene, np.array(times))
-    centre = np.vstack([xc, np.full_like(xc, yc), entry_height(scene, xc, np.full_like(xc, yc))])
-    use_analytic = errors.analytic_applies(scene)
+    times = np.array([scene.time_of_tau(tau) for tau in scene.output_taus])
+    xc, yc = scene.path.centre(times)
+    yc = np.full_like(xc, yc)
+    centre = np.vstack([xc, yc, entry_height(scene, xc, yc)])     # beam centre at every output time
+    use_analytic = analytic_applies(scene)
     pts = [centre] + ([errors.all_surface_points(scene, times)] if use_analytic else [])
     result = solve(scene, order=order, level=level, dt=dt, probe_points=np.hstack(pts),
                    linear_solver=solver)
@@ -112,10 +99,7 @@ def run_one(scene, *, order, level, dt, solver="auto"):
     if use_analytic:
         t0 = time.perf_counter()
         result.probe_values = result.probe_values[:, nt:]
-        try:
-            summary["error_vs_analytic"] = errors.error_vs_analytic(scene, result)
-        except ImportError as exc:
-            summary["error_vs_analytic"] = {"metric": "eq10_surface", "unavailable": str(exc)}
+        summary["error_vs_analytic"] = errors.error_vs_analytic(scene, result)
         summary["timings_s"]["analytic"] = time.perf_counter() - t0
     return summary
 
@@ -128,21 +112,17 @@ def _tau1_error(summary):
 
 def refine_study(scene, levels, *, order, dt, solver="auto"):
     """Solve on each level; (finest summary, refinement list, observed order)."""
-    from . import errors
-
-    if not errors.analytic_applies(scene):
+    if not analytic_applies(scene):
         raise UsageError("--refine-study needs the analytic reference: a cuboid scene with a "
-                         "constant beam radius, one material and walls at temperature 0")
+                         "constant beam radius along -z, one material and walls at temperature 0")
     rows, summaries = [], []
     for level in levels:
         s = run_one(scene, order=order, level=level, dt=dt, solver=solver)
-        if "by_tau" not in s["error_vs_analytic"]:
-            raise RuntimeError("the analytic solution is unavailable: " + s["error_vs_analytic"]["unavailable"])
         tau, err = _tau1_error(s)
         rows.append({"level": level, "h_nominal_factor": 2.0 ** (-level / 2.0), "dofs": s["dofs"],
                      "elements": s["elements"], "mesh_size_min": s["mesh_size_min"], "tau": tau,
                      "error_percent": err, "max_error_percent": s["error_vs_analytic"]["max"],
-                     "timings_s": s["timings_s"]})
+                     "tau_of_max": s["error_vs_analytic"]["tau_of_max"], "timings_s": s["timings_s"]})
         summaries.append(s)
     h = np.log([r["h_nominal_factor"] for r in rows])
     e = np.log([max(r["error_percent"], 1e-300) for r in rows])
@@ -153,20 +133,37 @@ def refine_study(scene, levels, *, order, dt, solver="auto"):
     return summaries[-1], rows, observed
 
 
-def main(argv=None) -> int:
-    from sphpetsc.scene import SceneError, load_scene
+def _validate(args, scene):
+    """Reject what the parser cannot see: a step longer than the run, levels out of range, a
+    beam the FE source does not support, a PETSc solver without petsc4py."""
+    if args.dt is not None and args.dt > scene.end_time:
+        raise UsageError(f"--dt {args.dt:g} s is longer than the run ({scene.end_time:g} s)")
+    levels = args.refine_study or [args.level]
+    if min(levels) < -6 or max(levels) > 6:
+        raise UsageError(f"mesh levels must lie in [-6, 6], got {args.refine_study or args.level}")
+    if scene.laser.enabled and not beam_along_minus_z(scene):
+        raise UsageError("laser.direction: reference_fem supports a beam along -z only")
+    if args.solver == "petsc" and not linsolve.have_petsc():
+        raise UsageError("--solver petsc needs petsc4py, which is not installed (or its MPI is broken)")
 
+
+def _document(scene, summary, rows, observed, wall_s):
+    """summary.json: case and method first, then the solve's summary, the study, the scene."""
+    doc = {"case": scene.name, "method": "fem", "source": scene.source}
+    doc.update(summary)
+    if rows is not None:
+        doc["refinement"] = rows
+        doc["observed_order"] = observed
+    doc["wall_s"] = wall_s
+    doc["scene"] = scene.to_dict()
+    return doc
+
+
+def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
         scene = load_scene(args.case, args.overrides)
-        if args.dt is not None and args.dt > scene.end_time:
-            raise UsageError(f"--dt {args.dt:g} s is longer than the run ({scene.end_time:g} s)")
-        levels = args.refine_study or [args.level]
-        if min(levels) < -6 or max(levels) > 6:
-            raise UsageError(f"mesh levels must lie in [-6, 6], got {args.refine_study or args.level}")
-        if scene.laser.enabled and not np.allclose(
-                np.asarray(scene.laser.direction) / np.linalg.norm(scene.laser.direction), (0, 0, -1)):
-            raise UsageError("laser.direction: reference_fem supports a beam along -z only")
+        _validate(args, scene)
         out = args.out or Path("runs") / f"fem-{scene.name}-{datetime.now():%Y%m%d-%H%M%S}"
         out.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
@@ -176,19 +173,9 @@ def main(argv=None) -> int:
         else:
             summary = run_one(scene, order=args.order, level=args.level, dt=args.dt, solver=args.solver)
             rows = observed = None
-    except (UsageError, SceneError) as exc:
+    except (UsageError, SceneError, OSError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    doc = {"case": scene.name, "method": "fem", "source": scene.source}
-    doc.update(summary)
-    if rows is not None:
-        doc["refinement"] = rows
-        doc["observed_order"] = observed
-    doc["wall_s"] = time.perf_counter() - t0
-    doc["scene"] = scene.to_dict()
-    write_json_atomic(out / "summary.json", doc)
+    write_json(out / "summary.json", _document(scene, summary, rows, observed, time.perf_counter() - t0))
     print(f"{PROG}: wrote {out / 'summary.json'}")
     return 0

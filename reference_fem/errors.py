@@ -2,31 +2,26 @@
 
     err = 100/N sum |T - T_anl| / |T_anl|
 
-The SPH version sums over particles; a FE field has no particles, so the points are those of a
-regular grid of spacing w0/4 on the top surface z = 0, centred on the spot centre at the output
-time, within 3 w0 of it (449 points).  A fixed grid, not mesh nodes, makes the metric the same
-for P1 and P2 and for every mesh level, so a refinement study compares like with like; the grid
-is also finer than the SPH particle spacings (w0/3.2 ... w0/5), so no structure is missed.
-
-The analytic field (sphpetsc.analytic, semi-infinite body, adiabatic top) is a valid reference
-only for a cuboid, with constant beam radius, one material and no wall on the top face;
-:func:`analytic_applies` says whether that holds.
+The metric itself (:func:`sphpetsc.reference.eq10`), the rule for when the analytic solution
+applies (:func:`sphpetsc.reference.analytic_applies`) and the analytic field in the scene frame
+(:func:`sphpetsc.reference.analytic_field`) are the shared ones, so "the error against the
+analytic solution" means the same for SPH and FEM.  What is the FEM's own is where the metric is
+evaluated: the SPH version sums over particles, and a FE field has no particles, so the points
+are those of a regular grid of spacing w0/4 on the top surface z = 0, centred on the spot centre
+at the output time, within 3 w0 of it (441 points).  A fixed grid, not mesh nodes, makes the
+metric the same for P1 and P2 and for every mesh level, so a refinement study compares like with
+like; the grid is also finer than the SPH particle spacings (w0/3.2 ... w0/5), so no structure is
+missed.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .source import spot_centre
+from sphpetsc.reference import analytic_field, eq10
 
 SPACING_W0 = 0.25
 RADIUS_W0 = 3.0
-
-
-def analytic_applies(scene) -> bool:
-    return (scene.geometry.shape == "cuboid" and scene.laser.enabled
-            and scene.laser.radius == "constant" and scene.material.k_contrast == 0
-            and scene.boundary.temperature == 0.0 and "zmax" not in scene.boundary.dirichlet)
 
 
 def surface_grid_offsets(scene) -> np.ndarray:
@@ -41,7 +36,7 @@ def surface_grid_offsets(scene) -> np.ndarray:
 def surface_points(scene, t) -> np.ndarray:
     """(3, n) eq. 10 points on z = 0 around the spot centre at time t."""
     off = surface_grid_offsets(scene)
-    xc, yc = spot_centre(scene, t)
+    xc, yc = scene.path.centre(t)
     return np.vstack([off[0] + xc, off[1] + yc, np.zeros(off.shape[1])])
 
 
@@ -50,29 +45,15 @@ def all_surface_points(scene, times) -> np.ndarray:
     return np.hstack([surface_points(scene, t) for t in times])
 
 
-def analytic_at(scene, points, t) -> np.ndarray:
-    """Analytic temperature [K] at (3, n) scene-frame points (depth = -z) at time t."""
-    from sphpetsc.analytic import temperature
-
-    las, mat = scene.laser, scene.material
-    return temperature(points[0] - las.x0, points[1] - las.y0, np.maximum(-points[2], 0.0), t,
-                       power=las.eta * las.power, w0=las.w0, alpha=las.alpha, k=mat.k,
-                       rho=mat.rho, cp=mat.cp, velocity=scene.velocity)
-
-
-def eq10(t_fem, t_anl) -> float:
-    """Mean relative deviation in percent."""
-    t_fem, t_anl = np.asarray(t_fem, float), np.asarray(t_anl, float)
-    return float(100.0 * np.mean(np.abs(t_fem - t_anl) / np.abs(t_anl)))
-
-
 def error_vs_analytic(scene, result) -> dict:
-    """eq. 10 surface error per output time from a result probed at :func:`all_surface_points`."""
+    """eq. 10 surface error per output time from a result probed at :func:`all_surface_points`
+    (the caller checks :func:`sphpetsc.reference.analytic_applies` first)."""
     n = surface_grid_offsets(scene).shape[1]
     by_tau = {}
     for i, (tau, t) in enumerate(zip(result.taus, result.times)):
         fem = result.probe_values[i, i * n:(i + 1) * n]
-        by_tau[repr(float(tau))] = eq10(fem, analytic_at(scene, surface_points(scene, t), t))
+        points = surface_points(scene, t).T                  # (n, 3), all on the top: depth 0
+        by_tau[repr(float(tau))] = eq10(fem, analytic_field(scene, points, np.zeros(n), t))
     worst = max(by_tau, key=by_tau.get)
     return {"metric": "eq10_surface", "points": n, "spacing_m": SPACING_W0 * scene.laser.w0,
             "radius_m": RADIUS_W0 * scene.laser.w0, "by_tau": by_tau, "max": by_tau[worst],

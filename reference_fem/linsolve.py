@@ -23,16 +23,25 @@ from __future__ import annotations
 import scipy.sparse as sp
 from scipy.sparse.linalg import cg, splu
 
+# petsc4py is an optional dependency of the FE reference, not a hidden one: without it "auto"
+# falls back to scipy ("lu" or "cg") and only an explicit "petsc" fails.
+try:
+    from petsc4py import PETSc
+except ImportError:
+    PETSc = None
+
 LU_MAX_DOFS = 60000
 RTOL = 1e-12
 METHODS = ("auto", "lu", "cg", "petsc")
 
 
-def _have_petsc() -> bool:
+def have_petsc() -> bool:
+    """petsc4py imports and its MPI works."""
+    if PETSc is None:
+        return False
     try:
-        from petsc4py import PETSc
         PETSc.COMM_SELF.getSize()
-    except Exception:                                   # ImportError or a broken MPI
+    except Exception:                                   # an installed petsc4py with a broken MPI
         return False
     return True
 
@@ -42,7 +51,7 @@ def choose(method: str, n: int) -> str:
         raise ValueError(f"linear solver must be one of {', '.join(METHODS)}, got {method!r}")
     if method != "auto":
         return method
-    if _have_petsc():
+    if have_petsc():
         return "petsc"
     return "lu" if n <= LU_MAX_DOFS else "cg"
 
@@ -61,8 +70,8 @@ class InteriorSolver:
             self.A = A
             self.pc = sp.diags(1.0 / A.diagonal())
         elif method == "petsc":
-            from petsc4py import PETSc
-
+            if PETSc is None:
+                raise ValueError('linear solver "petsc" needs petsc4py, which is not installed')
             A.sort_indices()
             comm = PETSc.COMM_SELF
             self.mat = PETSc.Mat().createAIJ(

@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+import gmsh
 import numpy as np
 from skfem import Basis, ElementTetP1, MeshTet, MeshTet2
 
@@ -77,8 +78,8 @@ def _size_expression(scene, params: MeshParams, factor: float) -> str:
     las = scene.laser
     w0 = las.w0 / UNIT
     n = lambda v: f"({float(v):.12g})"                   # noqa: E731
-    x0, y0 = las.x0 / UNIT, las.y0 / UNIT
-    x1 = x0 + scene.velocity * scene.end_time / UNIT
+    x0, x1 = (v / UNIT for v in scene.path.x_range(scene.end_time))   # the spot track in x
+    y0 = scene.path.y0 / UNIT
     h0 = params.h_spot * w0 * factor
     hmax = params.h_max * w0 * factor
     rho1 = params.plateau_radius * w0
@@ -94,7 +95,7 @@ def _size_expression(scene, params: MeshParams, factor: float) -> str:
     return f"Min({n(hmax)}, {n(h0)} + {n(params.grading)} * {dist})"
 
 
-def _build_geometry(gmsh, scene):
+def _build_geometry(scene):
     """Create the OCC body; return {name: [surface tags]} and the exact volume (m^3)."""
     occ = gmsh.model.occ
     lx, ly, lz = (v / UNIT for v in scene.body_size)
@@ -135,7 +136,7 @@ def _build_geometry(gmsh, scene):
     return groups, exact
 
 
-def _extract(gmsh, groups):
+def _extract(groups):
     """Nodes, tets and named triangles from gmsh's in-memory mesh (node indices 0-based)."""
     tags, coords, _ = gmsh.model.mesh.getNodes()
     coords = coords.reshape(-1, 3) * UNIT
@@ -218,8 +219,6 @@ def build_mesh(scene, level: int = 0, params: MeshParams | None = None, *,
     finalised afterwards; if the caller already has gmsh initialised, a separate model is used
     and removed instead, so the caller's session is left as it was.
     """
-    import gmsh
-
     if scene.geometry.shape not in ("cuboid", "hemisphere"):
         raise ValueError(f"geometry.shape {scene.geometry.shape!r} has no FEM mesh")
     params = params or MeshParams()
@@ -231,7 +230,7 @@ def build_mesh(scene, level: int = 0, params: MeshParams | None = None, *,
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.option.setNumber("General.NumThreads", threads)
         gmsh.model.add(f"sphpetsc-fem-{id(scene)}")
-        groups, exact = _build_geometry(gmsh, scene)
+        groups, exact = _build_geometry(scene)
         fid = gmsh.model.mesh.field.add("MathEval")
         gmsh.model.mesh.field.setString(fid, "F", _size_expression(scene, params, factor))
         gmsh.model.mesh.field.setAsBackgroundMesh(fid)
@@ -240,7 +239,7 @@ def build_mesh(scene, level: int = 0, params: MeshParams | None = None, *,
             gmsh.option.setNumber(opt, 0)
         gmsh.option.setNumber("Mesh.Algorithm3D", 1)        # Delaunay: robust and deterministic
         gmsh.model.mesh.generate(3)
-        p, t, tris = _extract(gmsh, groups)
+        p, t, tris = _extract(groups)
     finally:
         if owner:
             gmsh.finalize()

@@ -38,12 +38,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 from skfem import Basis, BilinearForm, ElementTetP1, ElementTetP2, asm
 from skfem.helpers import dot, grad
 
 from . import linsolve
 from . import source as src
-from .mesh import build_mesh
+from .mesh import FemMesh, build_mesh
 from .probes import as_points, probe_matrix
 
 DEFAULT_DT_TAU = 0.02
@@ -85,8 +86,8 @@ class SourceOperator:
         keep = np.zeros(mesh.t.shape[1], dtype=bool)
         if las.enabled:
             # upper bound of Q over the run at each quadrature point, relative to the peak
-            xc0, xc1 = las.x0, las.x0 + scene.velocity * scene.end_time
-            lat2 = np.maximum(0.0, np.maximum(xc0 - x[0], x[0] - xc1)) ** 2 + (x[1] - las.y0) ** 2
+            xc0, xc1 = scene.path.x_range(scene.end_time)
+            lat2 = np.maximum(0.0, np.maximum(xc0 - x[0], x[0] - xc1)) ** 2 + (x[1] - scene.path.y0) ** 2
             d = src.depth(scene, x[0], x[1], x[2])
             w = src.beam_radius(scene, d)
             keep = (las.alpha * d + lat2 / (w * w) + 2.0 * np.log(w / las.w0) < 41.0).any(axis=1)
@@ -112,7 +113,7 @@ class SourceOperator:
 
 
 # ---------------------------------------------------------------------------------------------
-# The solve
+# Mesh, basis and matrices
 
 def _conductivity(scene, x):
     mat = scene.material
@@ -121,45 +122,35 @@ def _conductivity(scene, x):
     return np.full(x[0].shape, mat.k)
 
 
-def _step_plan(scene, dt_req):
-    """Output times and, per output interval, (n steps, dt)."""
-    times = np.array([scene.time_of_tau(tau) for tau in scene.output_taus])
-    edges = np.concatenate([[0.0], times])
-    plan = []
-    for delta in np.diff(edges):
-        n = max(1, int(np.ceil(delta / dt_req * (1 - 1e-9))))
-        plan.append((n, delta / n))
-    return times, plan
+@dataclass
+class Discretisation:
+    """What a solve needs of the mesh and nothing of time: the basis, the mass matrix M (with
+    rho cp) and stiffness K, the source, and the Dirichlet (D) and interior (I) dofs."""
+    fem_mesh: FemMesh
+    basis: Basis
+    M: sp.csr_matrix
+    K: sp.csr_matrix
+    mass_sums: np.ndarray          # column sums of M: stored energy = mass_sums @ T
+    source: SourceOperator
+    D: np.ndarray
+    I: np.ndarray
 
 
-def solve(scene, *, order: int = 2, level: int = 0, dt: float | None = None,
-          probe_points=None, mesh_params=None, fem_mesh=None,
-          linear_solver: str = "auto") -> FemResult:
-    """Solve the scene to its last output time; see the module docstring for the method.
+def _dirichlet_dofs(scene, basis):
+    """(D, I): the dofs on the scene's Dirichlet faces and all the others."""
+    names = list(scene.boundary.dirichlet)
+    missing = [n for n in names if n not in (basis.mesh.boundaries or {})]
+    if missing:
+        raise ValueError(f"mesh has no boundary named {missing}")
+    D = basis.get_dofs(set(names)).all() if names else np.zeros(0, dtype=np.int64)
+    I = np.setdiff1d(np.arange(basis.N), D)
+    if I.size == 0:
+        raise ValueError("every dof is a Dirichlet dof")
+    return D, I
 
-    order: 1 or 2 (default 2: on the default mesh P2 gives an eq. 10 surface error of 0.12 % at
-    tau = 1 against 3.5 % for P1, at ~8x the cost, see the package report).  level: mesh level,
-    element sizes x 2**(-level/2).  dt [s] defaults to tau 0.02.  probe_points: (3, n) or (n, 3)
-    [m], sampled at every output time into ``probe_values`` (n_times, n).
-    A prebuilt ``fem_mesh`` (from :func:`reference_fem.mesh.build_mesh`) skips meshing.
-    ``linear_solver``: "auto", "lu", "cg" or "petsc" (see :mod:`reference_fem.linsolve`)."""
-    if order not in _ELEMENTS:
-        raise ValueError(f"element order must be 1 or 2, got {order!r}")
-    las = scene.laser
-    if las.enabled and not np.allclose(np.asarray(las.direction) / np.linalg.norm(las.direction),
-                                       (0.0, 0.0, -1.0)):
-        raise ValueError("reference_fem supports a beam along -z only (laser.direction)")
-    dt_req = float(dt) if dt is not None else scene.time_of_tau(DEFAULT_DT_TAU)
-    if not dt_req > 0:
-        raise ValueError(f"dt must be > 0, got {dt!r}")
-    t0 = time.perf_counter()
-    fm = fem_mesh if fem_mesh is not None else build_mesh(scene, level, mesh_params)
-    mesh = fm.mesh
-    element = _ELEMENTS[order]()
-    basis = Basis(mesh, element)
-    t_setup = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
+def discretise(scene, fem_mesh: FemMesh, basis, order: int) -> Discretisation:
+    """Assemble M and K once, build the source operator and split the dofs."""
     rho_cp = scene.material.rho * scene.material.cp
 
     @BilinearForm
@@ -172,54 +163,98 @@ def solve(scene, *, order: int = 2, level: int = 0, dt: float | None = None,
 
     K = asm(stiffness, basis).tocsr()
     M = asm(mass, basis).tocsr()
-    mvec = np.asarray(M.sum(axis=0)).ravel()              # stored energy = mvec @ T
-    source = SourceOperator(scene, mesh, element, _SOURCE_ORDER[order])
-    names = list(scene.boundary.dirichlet)
-    missing = [n for n in names if n not in (mesh.boundaries or {})]
-    if missing:
-        raise ValueError(f"mesh has no boundary named {missing}")
-    D = basis.get_dofs(set(names)).all() if names else np.zeros(0, dtype=np.int64)
-    I = np.setdiff1d(np.arange(basis.N), D)
-    if I.size == 0:
-        raise ValueError("every dof is a Dirichlet dof")
-    T = np.zeros(basis.N)
-    T[D] = scene.boundary.temperature
-    P = info = None
-    if probe_points is not None:
-        P, info = probe_matrix(basis, probe_points)
-    times, plan = _step_plan(scene, dt_req)
-    linear_solver = linsolve.choose(linear_solver, I.size)
-    factors = {}
+    source = SourceOperator(scene, fem_mesh.mesh, basis.elem, _SOURCE_ORDER[order])
+    D, I = _dirichlet_dofs(scene, basis)
+    return Discretisation(fem_mesh=fem_mesh, basis=basis, M=M, K=K,
+                          mass_sums=np.asarray(M.sum(axis=0)).ravel(), source=source, D=D, I=I)
 
-    def system(h):
+
+# ---------------------------------------------------------------------------------------------
+# Time: the step plan, the step matrices and the Crank-Nicolson march
+
+def _step_plan(scene, dt_req):
+    """Output times and, per output interval, (n steps, dt)."""
+    times = np.array([scene.time_of_tau(tau) for tau in scene.output_taus])
+    edges = np.concatenate([[0.0], times])
+    plan = []
+    for delta in np.diff(edges):
+        n = max(1, int(np.ceil(delta / dt_req * (1 - 1e-9))))
+        plan.append((n, delta / n))
+    return times, plan
+
+
+class StepSystems:
+    """A = M + h/2 K (its interior block behind a :class:`linsolve.InteriorSolver`) and
+    B = M - h/2 K for each distinct step length h.  A backward-Euler step of length h/2 has the
+    same A, so the Rannacher start needs no extra factorisation."""
+
+    def __init__(self, disc: Discretisation, method: str):
+        self.disc, self.method, self._cache = disc, method, {}
+
+    def __call__(self, h):
+        """(h, solver, B, A_ID, A_D, B_D); h is that of the first request with this key."""
         key = float(f"{h:.9e}")      # intervals equal up to round-off share one factorisation
-        if key not in factors:
+        if key not in self._cache:
+            M, K, I, D = self.disc.M, self.disc.K, self.disc.I, self.disc.D
             A = (M + 0.5 * h * K).tocsr()
             B = (M - 0.5 * h * K).tocsr()
-            lin = linsolve.InteriorSolver(A[I][:, I], linear_solver)
-            factors[key] = (h, lin, B, A[I][:, D], A[D], B[D])
-        return factors[key]
+            lin = linsolve.InteriorSolver(A[I][:, I], self.method)
+            self._cache[key] = (h, lin, B, A[I][:, D], A[D], B[D])
+        return self._cache[key]
 
-    system(plan[0][1])
-    t_assemble = time.perf_counter() - t0
+    @property
+    def count(self) -> int:
+        return len(self._cache)
 
-    t0 = time.perf_counter()
-    static = scene.velocity == 0.0
-    f_static = source.load(0.0) if static else None
+    @property
+    def iterations(self) -> int:
+        return sum(entry[1].iterations for entry in self._cache.values())
+
+    def close(self):
+        for entry in self._cache.values():
+            entry[1].close()
+
+
+def _mean_load(scene, source: SourceOperator):
+    """f(ta, tb): the load averaged over [ta, tb], which is what a step's energy balance needs:
+    built once for a static spot, 2-point Gauss in time for a moving one."""
+    if not scene.path.moving:
+        f_static = source.load(0.0)
+        return lambda ta, tb: f_static
     gx = 0.5 / np.sqrt(3.0)
 
     def mean_load(ta, tb):
-        if static:
-            return f_static
         tm, hh = 0.5 * (ta + tb), tb - ta
         return 0.5 * (source.load(tm - gx * hh) + source.load(tm + gx * hh))
+    return mean_load
 
+
+@dataclass
+class March:
+    """The state after the last output time and the energy the march accounted for [J]."""
+    T: np.ndarray
+    values: list                   # P @ T at each output time (if probed)
+    steps: int
+    deposited_J: float             # sum over steps of h * sum(f)
+    boundary_J: float              # through the Dirichlet walls (minus their reaction)
+    stored_J: float                # mass_sums @ (T_end - T_0)
+
+
+def march(scene, disc: Discretisation, systems: StepSystems, plan, times, P=None) -> March:
+    """Crank-Nicolson from T = 0 (Dirichlet dofs at boundary.temperature) through ``plan``, the
+    first step replaced by two backward-Euler half steps (Rannacher).  The wall heat of a step is
+    minus the residual of the full, unconstrained system at the Dirichlet dofs, so
+    deposited = stored + boundary holds to solver round-off and checks the bookkeeping."""
+    M, D, I = disc.M, disc.D, disc.I
+    T = np.zeros(disc.basis.N)
+    T[D] = scene.boundary.temperature
+    mean_load = _mean_load(scene, disc.source)
     deposited = boundary = 0.0
-    S0 = float(mvec @ T)
+    S0 = float(disc.mass_sums @ T)
     MD = M[D]
     values, t_now, steps = [], 0.0, 0
     for (n_steps, h_plan), t_out in zip(plan, times):
-        h, lin, B, AID, AD, BD = system(h_plan)
+        h, lin, B, AID, AD, BD = systems(h_plan)
         TD = T[D]
         for _ in range(n_steps):
             if steps == 0:                       # Rannacher start: two BE half steps
@@ -245,40 +280,106 @@ def solve(scene, *, order: int = 2, level: int = 0, dt: float | None = None,
         t_now = float(t_out)                     # no drift from summing steps
         if P is not None:
             values.append(P @ T)
-    t_solve = time.perf_counter() - t0
-    iterations = sum(entry[1].iterations for entry in factors.values())
-    for entry in factors.values():
-        entry[1].close()
+    return March(T=T, values=values, steps=steps, deposited_J=deposited, boundary_J=boundary,
+                 stored_J=float(disc.mass_sums @ T) - S0)
 
-    stored = float(mvec @ T) - S0
-    absorbed = src.absorbed_energy(scene, float(times[-1]))
-    p_dep, p_abs = source.total(0.0), src.absorbed_power(scene, 0.0)
-    rel = lambda a, b: (a - b) / b if b != 0 else None   # noqa: E731
-    energy = {
+
+# ---------------------------------------------------------------------------------------------
+# The summary
+
+def _relative(a, b):
+    return (a - b) / b if b != 0 else None
+
+
+def energy_audit(scene, disc: Discretisation, run: March, t_end: float) -> dict:
+    """Deposited against the exact absorbed energy (and power at t = 0), and the balance
+    deposited = stored + boundary."""
+    deposited, stored, boundary = run.deposited_J, run.stored_J, run.boundary_J
+    absorbed = src.absorbed_energy(scene, t_end)
+    p_dep, p_abs = disc.source.total(0.0), src.absorbed_power(scene, 0.0)
+    # relative to the largest of the three, so a run without a laser (heated walls) is audited too
+    scale = max(abs(deposited), abs(stored), abs(boundary))
+    return {
         "deposited_J": deposited, "absorbed_J": absorbed, "stored_J": stored, "boundary_J": boundary,
-        # relative to the largest of the three, so a run without a laser (heated walls) is
-        # audited too
-        "relative_imbalance": (deposited - stored - boundary) / scale if (
-            scale := max(abs(deposited), abs(stored), abs(boundary))) else 0.0,
-        "deposited_vs_absorbed": rel(deposited, absorbed),
+        "relative_imbalance": (deposited - stored - boundary) / scale if scale else 0.0,
+        "deposited_vs_absorbed": _relative(deposited, absorbed),
         "deposited_power_W_t0": p_dep, "absorbed_power_W_t0": p_abs,
-        "deposited_vs_absorbed_power_t0": rel(p_dep, p_abs),
+        "deposited_vs_absorbed_power_t0": _relative(p_dep, p_abs),
     }
-    summary = {
+
+
+def _summary(scene, order, disc: Discretisation, systems: StepSystems, plan, run: March,
+             timings, energy, probe_info) -> dict:
+    fm, mesh = disc.fem_mesh, disc.fem_mesh.mesh
+    return {
         "element_order": order, "level": fm.level, "mesh_size_min": fm.h_min, "mesh_size_max": fm.h_max,
         "mesh_volume_m3": fm.volume, "exact_volume_m3": fm.exact_volume,
-        "dofs": int(basis.N), "dirichlet_dofs": int(D.size), "elements": int(mesh.t.shape[1]),
+        "dofs": int(disc.basis.N), "dirichlet_dofs": int(disc.D.size), "elements": int(mesh.t.shape[1]),
         "nodes": fm.info["nodes"], "curved_geometry": fm.info.get("curved", False),
         "dt": plan[0][1], "dt_tau": scene.tau_of_time(plan[0][1]),
-        "steps": steps, "factorisations": len(factors), "linear_solver": linear_solver,
-        "linear_iterations": iterations,
+        "steps": run.steps, "factorisations": systems.count, "linear_solver": systems.method,
+        "linear_iterations": systems.iterations,
         "time_scheme": "crank-nicolson, 2 backward-euler half steps at start",
-        "timings_s": {"setup": t_setup, "assemble": t_assemble, "solve": t_solve,
-                      "total": t_setup + t_assemble + t_solve},
-        "energy": energy, "probes": info,
+        "timings_s": timings, "energy": energy, "probes": probe_info,
     }
-    pv = np.array(values) if values else np.zeros((len(times), 0))
+
+
+# ---------------------------------------------------------------------------------------------
+# The solve
+
+def _requested_dt(scene, order, dt) -> float:
+    """Check what solve() is asked for; the requested step [s]."""
+    if order not in _ELEMENTS:
+        raise ValueError(f"element order must be 1 or 2, got {order!r}")
+    if scene.laser.enabled and not src.beam_along_minus_z(scene):
+        raise ValueError("reference_fem supports a beam along -z only (laser.direction)")
+    dt_req = float(dt) if dt is not None else scene.time_of_tau(DEFAULT_DT_TAU)
+    if not dt_req > 0:
+        raise ValueError(f"dt must be > 0, got {dt!r}")
+    return dt_req
+
+
+def solve(scene, *, order: int = 2, level: int = 0, dt: float | None = None,
+          probe_points=None, mesh_params=None, fem_mesh=None,
+          linear_solver: str = "auto") -> FemResult:
+    """Solve the scene to its last output time; see the module docstring for the method.
+
+    order: 1 or 2 (default 2: on the default mesh P2 gives an eq. 10 surface error of 0.12 % at
+    tau = 1 against 3.5 % for P1, with 7.5x the dofs and ~4x the run time of P1, see
+    benchmarks/results/fem_refinement.md).
+    level: mesh level, element sizes x 2**(-level/2).  dt [s] defaults to tau 0.02.
+    probe_points: (3, n) or (n, 3) [m], sampled at every output time into ``probe_values``
+    (n_times, n).  A prebuilt ``fem_mesh`` (from :func:`reference_fem.mesh.build_mesh`) skips
+    meshing.  ``linear_solver``: "auto", "lu", "cg" or "petsc" (see :mod:`reference_fem.linsolve`)."""
+    dt_req = _requested_dt(scene, order, dt)
+    t0 = time.perf_counter()
+    fm = fem_mesh if fem_mesh is not None else build_mesh(scene, level, mesh_params)
+    basis = Basis(fm.mesh, _ELEMENTS[order]())
+    t_setup = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    disc = discretise(scene, fm, basis, order)
+    P = info = None
+    if probe_points is not None:
+        P, info = probe_matrix(basis, probe_points)
+    times, plan = _step_plan(scene, dt_req)
+    systems = StepSystems(disc, linsolve.choose(linear_solver, disc.I.size))
+    systems(plan[0][1])                          # the first factorisation counts as assembly
+    t_assemble = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    try:
+        run = march(scene, disc, systems, plan, times, P)
+    finally:
+        systems.close()
+    t_solve = time.perf_counter() - t0
+
+    timings = {"setup": t_setup, "assemble": t_assemble, "solve": t_solve,
+               "total": t_setup + t_assemble + t_solve}
+    energy = energy_audit(scene, disc, run, float(times[-1]))
+    summary = _summary(scene, order, disc, systems, plan, run, timings, energy, info)
+    pv = np.array(run.values) if run.values else np.zeros((len(times), 0))
     return FemResult(taus=np.array(scene.output_taus), times=times, probe_values=pv, summary=summary,
-                     mesh=mesh, basis=basis, T_final=T,
+                     mesh=fm.mesh, basis=basis, T_final=run.T,
                      probe_points=None if probe_points is None else as_points(probe_points),
                      extra={"fem_mesh": fm})

@@ -3,7 +3,8 @@
 The FE load vector integrates Q at quadrature points with the *exact* geometric depth: d = -z
 under a flat top, d = z_s(x, y) - z with z_s = -R + sqrt(R^2 - x^2 - y^2) under the hemisphere's
 footprint (and d = -R - z under the base's top annulus).  The beam travels along -z, so no part of
-either body shadows another.
+either body shadows another.  The spot centre at time t is ``scene.path.centre(t)``
+(:mod:`sphpetsc.path`), the one definition the SPH solver uses too.
 
 The absorbed power is computed independently of the mesh and of its quadrature, so comparing
 the two measures the FE source quadrature (and, for the hemisphere, the faceting of the sphere):
@@ -38,9 +39,10 @@ def beam_radius(scene, depth):
     return las.w0 * np.sqrt(1.0 + ((depth - las.waist_depth) / las.rayleigh_length) ** 2)
 
 
-def spot_centre(scene, t):
-    """Spot centre (x, y) at time t: (x0 + v t, y0)."""
-    return scene.laser.x0 + scene.velocity * np.asarray(t, dtype=float), scene.laser.y0
+def beam_along_minus_z(scene) -> bool:
+    """The only beam direction the FE source (and its exact depth) is written for."""
+    direction = np.asarray(scene.laser.direction, dtype=float)
+    return bool(np.allclose(direction / np.linalg.norm(direction), (0.0, 0.0, -1.0)))
 
 
 def entry_height(scene, x, y):
@@ -66,7 +68,7 @@ def source_density(scene, x, y, z, t):
         return np.zeros(np.broadcast(x, y, z).shape)
     d = depth(scene, x, y, z)
     w = beam_radius(scene, d)
-    xc, yc = spot_centre(scene, t)
+    xc, yc = scene.path.centre(t)
     r2 = (x - xc) ** 2 + (y - yc) ** 2
     return las.eta * las.alpha * las.power / (np.pi * w * w) * np.exp(-las.alpha * d - r2 / (w * w))
 
@@ -109,7 +111,7 @@ def absorbed_power(scene, t) -> float:
     las = scene.laser
     if not las.enabled:
         return 0.0
-    xc, yc = spot_centre(scene, t)
+    xc, yc = scene.path.centre(t)
     lz = scene.body_size[2]
     if las.radius != "caustic":
         # separable: lateral fraction times the Beer-Lambert fraction of each column
@@ -133,7 +135,7 @@ def absorbed_power(scene, t) -> float:
 def absorbed_energy(scene, t_end: float, n_panels: int = 32) -> float:
     """int_0^t_end P_abs dt [J]; a static spot needs one evaluation, a moving one Gauss-Legendre
     (8 nodes on each of ``n_panels`` panels; P_abs is smooth in t)."""
-    if scene.velocity == 0.0 or not scene.laser.enabled:
+    if not scene.path.moving or not scene.laser.enabled:
         return absorbed_power(scene, 0.0) * t_end
     xg, wg = np.polynomial.legendre.leggauss(8)
     edges = np.linspace(0.0, t_end, n_panels + 1)
