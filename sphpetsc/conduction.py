@@ -11,22 +11,9 @@ neighbours; a wall neighbour b (T_b = T_wall fixed) adds V_a V_b K_ab F_ab to th
 and -V_a V_b K_ab F_ab T_wall to the source.  Summed over all particles the pair terms cancel,
 so the plain operator conserves energy exactly except through the walls.
 
-Surface treatment "mirror": ghost particles mirrored across the planar free faces (and across
-pairs and triples of them at edges and corners) carry the temperature of the particle they
-mirror.  A ghost b' of b adds V_a V_b K F(|r_a - r_b'|) to the pair (a, b); since
-|r_a - r_b'| = |r_b - r_a'| the matrix stays symmetric with zero row sums (exactly conservative,
-an M-matrix), and the kernel support of a particle near the face is complete, which makes the
-Laplacian consistent there with zero flux through the face.
-
-Surface treatment "corrected": the same idea on an arbitrary (curved, detected) free surface, after
-the multiple-boundary-tangent method of Yildiz, Rook & Suleman (2009), "SPH with the multiple
-boundary tangent method", Int. J. Numer. Meth. Engng 77, 1416-1438: each particle near the surface
-mirrors its neighbours across the tangent plane at its nearest surface particle (Marrone normal,
-half a cell beyond its centre).  Particles a and b may see different planes, so the ghost weight
-of the pair is the mean of a's ghost of b and b's ghost of a: the matrix stays symmetric,
-conservative and an M-matrix; on a flat face it is the mirror treatment.  The tangent plane is a
-first-order model of the surface, so the correction is consistent to first order in curvature;
-at edges and corners only the nearest face is mirrored.
+The surface treatments (treatments.py) complete the kernel support near free surfaces with
+ghosts; the builder asks a treatment for ghost points and for an extra pair factor, so the
+operator itself does not know which treatment it is given.
 """
 
 from __future__ import annotations
@@ -38,6 +25,9 @@ import scipy.sparse as sp
 
 from .kernels import KERNELS, SUPPORT, fourth_order_F
 from .neighbours import pair_chunks
+from .treatments import NoTreatment
+
+NO_TREATMENT = NoTreatment()
 
 
 @dataclass
@@ -64,55 +54,11 @@ def pair_conductivity(ka, kb, mean: str):
     return ka + kb
 
 
-def mirror_ghosts(x, planes, radius):
-    """Ghost positions and the index of the particle each mirrors.
-
-    ``planes``: [(axis, value, zmax)]: reflect x[axis] -> 2 value - x[axis] for the particles within
-    ``radius`` of the plane (and below zmax, to keep a base face's ghosts off a body above it);
-    combinations of planes on distinct axes make the edge and corner ghosts."""
-    from itertools import combinations
-    pos, src = [], []
-    for m in range(1, 4):
-        for combo in combinations(planes, m):
-            if len({p[0] for p in combo}) < m:
-                continue
-            sel = np.ones(x.shape[0], dtype=bool)
-            for axis, value, zmax in combo:
-                sel &= np.abs(x[:, axis] - value) < radius
-                if zmax is not None:
-                    sel &= x[:, 2] < zmax
-            idx = np.flatnonzero(sel)
-            g = x[idx].copy()
-            for axis, value, _ in combo:
-                g[:, axis] = 2.0 * value - g[:, axis]
-            pos.append(g)
-            src.append(idx)
-    if not pos:
-        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
-    return np.vstack(pos), np.concatenate(src)
-
-
-def _tangent_ghost_F(x, i, j, planes, kernel_F, h):
-    """Mean ghost pair factor of pairs (i, j): j mirrored in i's tangent plane and i in j's."""
-    point, normal, has = planes
-    out = np.zeros(i.size)
-    for a, b in ((i, j), (j, i)):
-        sel = np.flatnonzero(has[a])
-        if sel.size == 0:
-            continue
-        aa, bb = a[sel], b[sel]
-        side = np.einsum("ij,ij->i", x[bb] - point[aa], normal[aa])
-        inside = side < 0                         # b is inside the body as seen from a's plane
-        ghost = x[bb] - 2.0 * side[:, None] * normal[aa]
-        d = np.linalg.norm(x[aa] - ghost, axis=1)
-        out[sel] += 0.5 * np.where(inside, kernel_F(d, h), 0.0)
-    return out
-
-
 def row_blocks(particles, layout, local_ids, *, h, kernel="wendland_c2", mean="arithmetic",
-               mirror_planes=(), laplacian="standard", tangent_planes=None):
+               laplacian="standard", treatment=NO_TREATMENT):
     """Yield the rows of L for the owned particles (the first layout.n_local entries of local_ids)
-    chunk by chunk, so a consumer can store them in its own format without a second copy."""
+    chunk by chunk, so a consumer can store them in its own format without a second copy.
+    ``treatment``: a surface treatment (treatments.py) that adds ghosts and/or a pair factor."""
     _, kernel_F = KERNELS[kernel]
     if laplacian == "fourth_order":
         kernel_F = fourth_order_F(kernel_F, h / particles.dx)
@@ -122,7 +68,7 @@ def row_blocks(particles, layout, local_ids, *, h, kernel="wendland_c2", mean="a
     k = particles.k[local_ids]
     col = layout.row_of[local_ids]                     # -1 for wall particles
     n_loc = x.shape[0]
-    ghosts, ghost_src = mirror_ghosts(x, mirror_planes, SUPPORT * h)
+    ghosts, ghost_src = treatment.ghosts(x, SUPPORT * h)
     points = np.vstack([x, ghosts]) if ghosts.shape[0] else x
     for start, stop, i, j, r in pair_chunks(points, layout.n_local, SUPPORT * h):
         if ghosts.shape[0]:
@@ -131,8 +77,9 @@ def row_blocks(particles, layout, local_ids, *, h, kernel="wendland_c2", mean="a
             keep = ~(is_ghost & (j == i))          # a particle's own image carries no flux
             i, j, r = i[keep], j[keep], r[keep]
         F = kernel_F(r, h)
-        if tangent_planes is not None:
-            F = F + _tangent_ghost_F(x, i, j, tangent_planes, kernel_F, h)
+        extra = treatment.pair_factor(x, i, j, kernel_F, h)
+        if extra is not None:
+            F = F + extra
         w = vol[i] * vol[j] * pair_conductivity(k[i], k[j], mean) * F   # < 0
         del F, r
         solid = col[j] >= 0

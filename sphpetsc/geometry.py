@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kernels import SUPPORT
-from .scene import Scene, SceneError
+from .errors import SceneError
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class Particles:
         return self.rho * self.volume * self.cp
 
 
-def _cuboid_cells(scene: Scene):
+def _cuboid_cells(scene):
     """Integer cell indices (i, j, k) of the solid cuboid or base, and the centre function."""
     nx, ny, nz = scene.lattice_shape
     dx = scene.dx
@@ -54,7 +54,7 @@ def _cuboid_cells(scene: Scene):
     return np.column_stack([i.ravel(), j.ravel(), k.ravel()])
 
 
-def _centres(ijk, scene: Scene, z_top: float):
+def _centres(ijk, scene, z_top: float):
     """Cell centres; k counts layers downwards from z_top (k = 0 is the top layer)."""
     nx, ny, _ = scene.lattice_shape
     dx = scene.dx
@@ -64,12 +64,12 @@ def _centres(ijk, scene: Scene, z_top: float):
     return np.column_stack([x, y, z])
 
 
-def wall_layers(scene: Scene) -> int:
+def wall_layers(scene) -> int:
     """Layers of wall particles a Dirichlet face needs: the kernel support 2h in cells."""
     return int(math.ceil(SUPPORT * scene.sph.h_ratio - 1e-9))
 
 
-def _wall_cells(scene: Scene):
+def _wall_cells(scene):
     nx, ny, nz = scene.lattice_shape
     faces = set(scene.boundary.dirichlet)
     nl = wall_layers(scene)
@@ -87,10 +87,11 @@ def _wall_cells(scene: Scene):
     return ijk[~inside]
 
 
-def base_top(scene: Scene) -> float:
+def base_top(scene) -> float:
     """z of the top face of the body's flat part: 0 for the cuboid; for the hemisphere the lattice
-    is aligned with the apex (cell faces at z = 0, -dx, ...), so the base's top face is the first
-    cell face at or below the sphere's equator z = -R (within half a cell of it)."""
+    is aligned with the apex (cell faces at z = 0, -dx, ...), so the base's top face is the cell face
+    above the first layer centred below the sphere's equator z = -R: within half a cell of -R,
+    above or below it (0.42 dx above at the default 37 per side)."""
     if scene.geometry.shape == "cuboid":
         return 0.0
     dx = scene.dx
@@ -98,7 +99,7 @@ def base_top(scene: Scene) -> float:
     return -k0 * dx
 
 
-def _material(scene: Scene, x):
+def _material(scene, x):
     m = scene.material
     n = x.shape[0]
     k = np.full(n, m.k)
@@ -107,7 +108,7 @@ def _material(scene: Scene, x):
     return np.full(n, m.rho), np.full(n, m.cp), k
 
 
-def build_particles(scene: Scene) -> Particles:
+def build_particles(scene) -> Particles:
     """Deterministic: every rank builds the same lattice (cheap next to the pair search)."""
     dx = scene.dx
     if scene.geometry.shape == "cuboid":

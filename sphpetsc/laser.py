@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import erf
 
+from .path import LinearPath
+
 _DEPTH_NODES, _DEPTH_WEIGHTS = np.polynomial.legendre.leggauss(8)
 _TIME_NODES, _TIME_WEIGHTS = np.polynomial.legendre.leggauss(3)
 
@@ -34,9 +36,7 @@ class Beam:
     caustic: bool
     rayleigh: float
     waist_depth: float
-    x0: float
-    y0: float
-    velocity: float
+    path: LinearPath      # the spot centre over time
     direction: tuple
 
     @classmethod
@@ -45,8 +45,7 @@ class Beam:
         d = np.asarray(las.direction, dtype=float)
         return cls(power=las.eta * las.power, w0=las.w0, alpha=las.alpha,
                    caustic=las.radius == "caustic", rayleigh=las.rayleigh_length,
-                   waist_depth=las.waist_depth, x0=las.x0, y0=las.y0,
-                   velocity=scene.velocity, direction=tuple(d / np.linalg.norm(d)))
+                   waist_depth=las.waist_depth, path=scene.path, direction=tuple(d / np.linalg.norm(d)))
 
     def radius(self, depth):
         """1/e radius w at a depth below the entry surface."""
@@ -55,17 +54,17 @@ class Beam:
         return self.w0 * np.sqrt(1.0 + ((np.asarray(depth) - self.waist_depth) / self.rayleigh) ** 2)
 
     def centre(self, t):
-        return self.x0 + self.velocity * t, self.y0
+        return self.path.centre(t)
 
     @property
     def moving(self) -> bool:
-        return self.velocity != 0.0
+        return self.path.moving
 
     def time_nodes(self, t0, t1):
         """Quadrature nodes and weights (summing to 1) for averaging over [t0, t1]."""
         if not self.moving or t1 <= t0:
             return np.array([0.5 * (t0 + t1)]), np.array([1.0])
-        n_sub = max(1, math.ceil(abs(self.velocity) * (t1 - t0) / (0.1 * self.w0)))
+        n_sub = max(1, math.ceil(abs(self.path.velocity) * (t1 - t0) / (0.1 * self.w0)))
         edges = np.linspace(t0, t1, n_sub + 1)
         mid, half = 0.5 * (edges[1:] + edges[:-1]), 0.5 * (edges[1:] - edges[:-1])
         nodes = (mid[:, None] + half[:, None] * _TIME_NODES[None, :]).ravel()
@@ -96,6 +95,29 @@ def _sampled_fraction(u, centre, w, nodes, dx):
         norm = _fraction(lo, hi, centre, wv) / total if total > 0 else 0.0
         out[sel] = np.exp(-((u[sel] - centre) / wv) ** 2) * norm
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class BeamEntry:
+    """How the beam sees the body: what the deposition needs of each particle.  Provided by the
+    depth effects (a declared flat top, or the detected surface)."""
+    depth: np.ndarray          # (n_local,) depth of each owned cell centre below the entry surface, NaN: unreached
+    lateral: np.ndarray        # (n_local, 2) owned cell centres in the beam's lateral frame
+    lateral_all: np.ndarray    # (n_solid, 2) the same for every solid particle (every rank holds them)
+    reached_all: np.ndarray | None = None   # (n_solid,) detected depth only: the columns are normalised
+
+
+class BeamSource:
+    """The beam as a per-step source term (stepping.SourceTerm): ``fill(t0, t1, out)`` writes the
+    power per owned particle [W], averaged over the step, into ``out`` and returns this rank's total."""
+
+    def __init__(self, deposition, beam: "Beam"):
+        self.deposition, self.beam = deposition, beam
+        self.name = "laser"
+        self.moving = beam.moving
+
+    def fill(self, t0, t1, out) -> float:
+        return self.deposition.fill(self.beam, t0, t1, out)
 
 
 @dataclass(frozen=True)
@@ -134,7 +156,7 @@ class Deposition:
             lat, d = self.lateral[reach], self.depth[reach]
             half = 0.5 * self.dx
             along = np.exp(-beam.alpha * np.maximum(d - half, 0.0)) - np.exp(-beam.alpha * (d + half))
-            fy = self._lateral(1, lat[:, 1], beam.y0, beam.w0)
+            fy = self._lateral(1, lat[:, 1], beam.path.y0, beam.w0)
             x, x_index = np.unique(lat[:, 0], return_inverse=True)
             x_index = x_index.ravel()
             factor = beam.power * along * fy
@@ -186,7 +208,7 @@ class Deposition:
         for node, wnode in zip(_DEPTH_NODES, _DEPTH_WEIGHTS):
             s = mid + hw * node
             w = beam.radius(s)
-            fy = self._lateral(1, lat[:, 1], beam.y0, w)
+            fy = self._lateral(1, lat[:, 1], beam.path.y0, w)
             fx = np.zeros(d.shape)
             for t, wt in zip(times, tw):
                 cx, _ = beam.centre(t)
@@ -210,12 +232,11 @@ class ColumnNormalised:
         self.ideal_column, self.n_columns, self.comm = ideal_column, n_columns, comm
 
     def power(self, beam, t0, t1):
-        from mpi4py import MPI
         raw = self.deposition.power(beam, t0, t1)
         reach = self.column >= 0
         local = np.bincount(self.column[reach], weights=raw[reach], minlength=self.n_columns)
         total = np.empty_like(local)
-        self.comm.Allreduce(local, total, op=MPI.SUM)
+        self.comm.Allreduce(local, total)             # MPI.SUM, the default
         target = np.bincount(self.ideal_column, weights=self.ideal.power(beam, t0, t1),
                              minlength=self.n_columns)
         scale = np.divide(target, total, out=np.zeros_like(total), where=total > 0)
@@ -236,7 +257,9 @@ def column_deposition(deposition, lateral_all, reached_all, comm, owned_mask_ids
     """Build ColumnNormalised from the lateral cell coordinates of all solid particles (every rank
     holds them) and which of them the beam reaches (gathered)."""
     dx = deposition.dx
-    key = np.round(lateral_all / dx).astype(np.int64)
+    # relative to the lattice corner: column centres at half-integer multiples of dx would round
+    # half-to-even and merge neighbouring columns (even lattices)
+    key = np.round((lateral_all - lateral_all.min(axis=0)) / dx).astype(np.int64)
     uniq, col_all = np.unique(key, axis=0, return_inverse=True)
     col_all = col_all.ravel()
     col_all[~reached_all] = -1
@@ -260,7 +283,7 @@ def absorbed_power_box(beam: Beam, size, t0: float, t1: float, panels: int = 400
     times, tw = beam.time_nodes(t0, t1)
 
     def lateral(w):
-        fy = _fraction(-ly / 2, ly / 2, beam.y0, w)
+        fy = _fraction(-ly / 2, ly / 2, beam.path.y0, w)
         fx = sum(wt * _fraction(-lx / 2, lx / 2, beam.centre(t)[0], w) for t, wt in zip(times, tw))
         return fx * fy
 

@@ -8,6 +8,7 @@ import json
 import os
 from pathlib import Path
 
+import meshio
 import numpy as np
 
 
@@ -56,7 +57,6 @@ def write_csv(path, header, rows) -> None:
 
 
 def write_vtu(path, x, point_data) -> None:
-    import meshio
     cells = [("vertex", np.arange(x.shape[0]).reshape(-1, 1))]
     mesh = meshio.Mesh(x, cells, point_data=point_data)
     atomic(path, lambda p: meshio.write(str(p), mesh, file_format="vtu"))

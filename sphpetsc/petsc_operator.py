@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
-from .stepping import gershgorin_local
+from .stability import gershgorin_local
 
 
 @dataclass

@@ -11,20 +11,18 @@ All quantities are SI: metres, seconds, watts, kelvin.  Temperatures are rises a
 from __future__ import annotations
 
 import difflib
+import importlib.resources
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, make_dataclass
 from pathlib import Path
 from typing import Any
 
+from .effects import effect_tables
+from .errors import SceneError
 from .path import LinearPath
 
 FACES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
-CASES_DIR = Path(__file__).resolve().parent / "cases"
-
-
-class SceneError(ValueError):
-    """A scene or option the solver cannot accept; the message names the key."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -82,12 +80,15 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "temperature": ("float", 0.0, None),
     },
     "sph": {
+        # "accurate": the defaults below chosen for accuracy (METHOD_DEFAULTS); "paper": the paper's
+        # plain SPH (h_ratio 2.5, no surface treatment).  Keys given explicitly win over the method.
+        "method": ("str", "accurate", _choice("accurate", "paper")),
         "kernel": ("str", "wendland_c2", _choice("wendland_c2")),
-        "h_ratio": ("float", 2.5, _range(1.0, 4.0)),
+        "h_ratio": ("float_or_auto", "auto", _range(1.0, 4.0)),
         "conductivity_mean": ("str", "arithmetic", _choice("arithmetic", "harmonic")),
-        "surface_treatment": ("str", "none", _choice("none", "mirror", "corrected")),
+        "surface_treatment": ("str", "auto", _choice("auto", "none", "mirror", "corrected")),
         # "fourth_order": cancel the O(h^2) kernel-smoothing error (kernels.fourth_order_F)
-        "laplacian": ("str", "standard", _choice("standard", "fourth_order")),
+        "laplacian": ("str", "auto", _choice("auto", "standard", "fourth_order")),
     },
     "laser": {
         "enabled": ("bool", True, None),
@@ -219,6 +220,7 @@ class Boundary:
 
 @dataclass(frozen=True)
 class SPH:
+    method: str
     kernel: str
     h_ratio: float
     conductivity_mean: str
@@ -283,6 +285,14 @@ class Scene:
     surface: Surface
     run: Run
     source: str = ""          # where the scene came from (file path or case name)
+    tables: dict = field(default_factory=dict)   # the effects' own tables (effects/), by name
+
+    def __getattr__(self, name):
+        """An effect's table reads like a core one: scene.<table>.<key>."""
+        tables = self.__dict__.get("tables", {})
+        if name in tables:
+            return tables[name]
+        raise AttributeError(f"Scene has no table {name!r}")
 
     # --- derived quantities -------------------------------------------------------------
     @property
@@ -337,6 +347,8 @@ class Scene:
 
     @property
     def output_taus(self) -> tuple:
+        """Every output_every_tau up to end_tau, and end_tau itself (an interval longer than the
+        run gives one output, at its end)."""
         n = int(math.floor(self.run.end_tau / self.run.output_every_tau + 1e-9))
         taus = [round((i + 1) * self.run.output_every_tau, 12) for i in range(n)]
         if not taus or abs(taus[-1] - self.run.end_tau) > 1e-9 * self.run.end_tau:
@@ -359,13 +371,23 @@ class Scene:
 
 SECTION_TYPES = {"material": Material, "geometry": Geometry, "particles": Particles,
                  "boundary": Boundary, "sph": SPH, "laser": Laser, "surface": Surface, "run": Run}
+# The effects' tables join the schema: an effect brings its own keys (effects/base.py).
+for _table, _spec in effect_tables().items():
+    if _table in SCHEMA:
+        raise RuntimeError(f"effect table {_table!r} clashes with a scene table")
+    SCHEMA[_table] = _spec
+EXTENSION_TYPES = {t: make_dataclass(t.title().replace("_", ""), list(spec), frozen=True)
+                   for t, spec in effect_tables().items()}
 
 
 # ---------------------------------------------------------------------------------------------
 # Loading.
 
 def builtin_cases() -> dict[str, Path]:
-    return {p.stem: p for p in sorted(CASES_DIR.glob("*.toml"))}
+    """The scenes of the top-level cases/ folder, installed as the package sphpetsc.cases."""
+    folder = importlib.resources.files("sphpetsc.cases")
+    return {Path(p.name).stem: Path(str(p)) for p in sorted(folder.iterdir(), key=lambda p: p.name)
+            if p.name.endswith(".toml")}
 
 
 def resolve_case(case: str) -> Path:
@@ -416,6 +438,24 @@ def _apply_override(doc: dict, key: str, value: Any) -> None:
     target[name] = value
 
 
+# The defaults of sph.method = "accurate" (measured: README "Accuracy", benchmarks/results/
+# defaults.md): h_ratio 1.5, the surface treatment that makes the Laplacian consistent at the free
+# surface (mirror ghosts on a declared flat body, tangent-plane ghosts on a detected curved one),
+# and the Laplacian by shape.  "paper": the paper's plain SPH.
+METHOD_DEFAULTS = {
+    "paper": {"cuboid": (2.5, "none", "standard"), "hemisphere": (2.5, "none", "standard")},
+    "accurate": {"cuboid": (1.5, "mirror", "standard"), "hemisphere": (1.5, "corrected", "standard")},
+}
+
+
+def resolve_method(sph: dict, shape: str) -> dict:
+    """Replace the "auto" values of h_ratio, surface_treatment and laplacian by sph.method's choice
+    for this body; explicit values stay."""
+    h_ratio, treatment, laplacian = METHOD_DEFAULTS[sph["method"]][shape]
+    chosen = {"h_ratio": h_ratio, "surface_treatment": treatment, "laplacian": laplacian}
+    return {k: (chosen[k] if v == "auto" and k in chosen else v) for k, v in sph.items()}
+
+
 def scene_from_dict(doc: dict, source: str = "") -> Scene:
     values: dict[str, dict[str, Any]] = {s: {} for s in SCHEMA}
     for key, value in doc.items():
@@ -449,9 +489,11 @@ def scene_from_dict(doc: dict, source: str = "") -> Scene:
                     raise SceneError(f"{path}: {what}, got {v!r}")
             converted[section][name] = v
 
+    converted["sph"] = resolve_method(converted["sph"], converted["geometry"]["shape"])
     sections = {s: SECTION_TYPES[s](**converted[s]) for s in SECTION_TYPES}
+    tables = {t: EXTENSION_TYPES[t](**converted[t]) for t in EXTENSION_TYPES}
     scene = Scene(name=converted[""]["name"], description=converted[""]["description"],
-                  source=source, **sections)
+                  source=source, tables=tables, **sections)
     _check_consistency(scene)
     return scene
 
@@ -474,12 +516,6 @@ def _check_consistency(scene: Scene) -> None:
             raise SceneError(f"geometry.radius: {g.radius:.3g} m is less than two particle spacings")
     if las.velocity > 0 and las.nu > 0:
         raise SceneError("laser.nu: give either laser.velocity or laser.nu, not both")
-    if scene.run.output_every_tau > scene.run.end_tau * (1 + 1e-12):
-        raise SceneError(f"run.output_every_tau: {scene.run.output_every_tau} exceeds run.end_tau "
-                         f"= {scene.run.end_tau}")
-    if isinstance(scene.run.dt, float) and scene.run.dt > scene.end_time:
-        raise SceneError(f"run.dt: {scene.run.dt:g} s is longer than the whole run "
-                         f"({scene.end_time:g} s)")
     if las.enabled:
         d = las.direction
         if g.shape == "cuboid" and las.depth != "detect" and not (d[0] == 0 and d[1] == 0 and d[2] < 0):

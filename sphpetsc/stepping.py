@@ -1,4 +1,4 @@
-"""PETSc TS for  M dT/dt = L T + S(t): set-up, the explicit stability bound, guards.
+"""PETSc TS for  M dT/dt = L T + terms: the TS-type rules, the step, guards and the energy audit.
 
 Two forms, chosen by the TS type (see notes/petsc-skfem-api.md 1.2):
 * explicit types (euler, rk, ssp): the RHS form dT/dt = A T + q with A = M^-1 L assembled
@@ -6,9 +6,11 @@ Two forms, chosen by the TS type (see notes/petsc-skfem-api.md 1.2):
 * implicit types (beuler, cn, theta, bdf, arkimex, ...): the IFunction form
   F = M udot - L u - S with Jacobian shift*M - L, which is symmetric positive definite, so CG +
   Jacobi is the default solver (any -ksp_type/-pc_type overrides).
-The source S is cached per step by a pre-step hook (its average over the step being taken), so
-every stage of every scheme sees the same step-averaged source and the deposited energy is
-exact whatever the scheme.
+The terms come from the effects (terms.py): the source terms' sum S is cached per step by a
+pre-step hook (its average over the step being taken), so every stage of every scheme sees the
+same step-averaged source and the deposited energy is exact whatever the scheme; state terms are
+evaluated at each stage's temperature, with their Jacobian in the implicit form.  The explicit
+stability limit of the operator is in stability.py.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from petsc4py import PETSc
+
+from .terms import SourceTerm, StateTerm
 
 EXPLICIT_TYPES = ("euler", "rk", "ssp")
 
@@ -63,96 +67,6 @@ def auto_time_step(ts_type: str, dt_stable: float, tau_unit: float, spot_step: f
 
 
 # ---------------------------------------------------------------------------------------------
-# Stability bound.
-
-@dataclass(frozen=True)
-class StabilityBound:
-    dt_stable: float            # 2 / |lambda_max| from Lanczos, with its residual bound
-    dt_gershgorin: float        # 2 / (Gershgorin bound): always safe, usually pessimistic
-    lambda_max: float           # Ritz estimate of |lambda_max| of M^-1 L
-
-
-def gershgorin_local(indptr, data, heat_capacity=None, chunk=65536) -> float:
-    """max over this rank's rows of sum_b |A_ab| (rows divided by heat_capacity when given), in
-    chunks so no nnz-sized temporary is made."""
-    best = 0.0
-    for a in range(0, indptr.size - 1, chunk):
-        b = min(a + chunk, indptr.size - 1)
-        seg = np.abs(data[indptr[a]:indptr[b]])
-        sums = np.add.reduceat(seg, indptr[a:b] - indptr[a]) if seg.size else np.zeros(b - a)
-        sums[np.diff(indptr[a:b + 1]) == 0] = 0.0
-        if heat_capacity is not None:
-            sums = sums / heat_capacity[a:b]
-        if sums.size:
-            best = max(best, float(sums.max()))
-    return best
-
-
-def stability_bound(mat: PETSc.Mat, heat_capacity: PETSc.Vec, *, scaled: bool, iterations: int = 40,
-                    seed: int = 12345, gershgorin: float | None = None) -> StabilityBound:
-    """|lambda_max| of M^-1 L by Lanczos on the symmetric B = M^-1/2 L M^-1/2.
-
-    ``mat`` is A = M^-1 L when ``scaled`` (B x = M^1/2 A M^-1/2 x) or L itself.  The returned
-    dt_stable uses the Ritz value plus its residual bound, so it does not over-promise."""
-    sqrt_m = heat_capacity.copy()
-    sqrt_m.sqrtabs()
-    inv_sqrt_m = sqrt_m.copy()
-    inv_sqrt_m.reciprocal()
-    pre, post = (inv_sqrt_m, sqrt_m) if scaled else (inv_sqrt_m, inv_sqrt_m)
-    tmp, y = mat.createVecs()
-
-    def apply(x, out):
-        tmp.pointwiseMult(pre, x)
-        mat.mult(tmp, out)
-        out.pointwiseMult(out, post)
-
-    comm = mat.getComm().tompi4py()
-    if gershgorin is None:
-        ia, ja, va = mat.getValuesCSR()             # a full copy: pass ``gershgorin`` to avoid it
-        gershgorin = gershgorin_local(ia, va, None if scaled else heat_capacity.getArray(readonly=True))
-    gersh = comm.allreduce(gershgorin, op=_mpi_max())
-
-    n = mat.getSize()[0]
-    rng = np.random.default_rng(seed)
-    start, end = mat.getOwnershipRange()
-    v = y.duplicate()
-    v.setArray(rng.standard_normal(n)[start:end])
-    v.scale(1.0 / v.norm())
-    basis, alphas, betas = [v], [], []
-    w = y.duplicate()
-    for it in range(min(iterations, n)):
-        apply(basis[-1], w)
-        a = w.dot(basis[-1])
-        alphas.append(a)
-        for _ in range(2):                    # full (classical Gram-Schmidt) re-orthogonalisation,
-            coeffs = w.mDot(basis)            # twice ("twice is enough": one pass loses
-            w.maxpy(-np.asarray(coeffs), basis)   # orthogonality geometrically here)
-        beta = w.norm()
-        if beta < 1e-14 * abs(a) or it == min(iterations, n) - 1:
-            betas.append(beta)
-            break
-        betas.append(beta)
-        nxt = w.copy()
-        nxt.scale(1.0 / beta)
-        basis.append(nxt)
-    k = len(alphas)
-    tri = np.diag(alphas) + np.diag(betas[:k - 1], 1) + np.diag(betas[:k - 1], -1)
-    evals, evecs = np.linalg.eigh(tri)
-    idx = int(np.argmax(np.abs(evals)))
-    ritz = abs(evals[idx])
-    resid = abs(betas[k - 1] * evecs[-1, idx])
-    lam = min(ritz + resid, gersh) if gersh > 0 else ritz + resid
-    dt_stable = 2.0 / lam if lam > 0 else math.inf
-    return StabilityBound(dt_stable=dt_stable, dt_gershgorin=2.0 / gersh if gersh > 0 else math.inf,
-                          lambda_max=ritz)
-
-
-def _mpi_max():
-    from mpi4py import MPI
-    return MPI.MAX
-
-
-# ---------------------------------------------------------------------------------------------
 # The time loop.
 
 @dataclass
@@ -160,142 +74,178 @@ class StepState:
     """Energy bookkeeping and progress, updated after every step."""
     step: int = 0
     t: float = 0.0
-    deposited_J: float = 0.0
-    boundary_J: float = 0.0      # energy that left through the walls (positive = outflow)
-    boundary_power_prev: float = 0.0
+    deposited_J: float = 0.0      # by the source terms
+    boundary_J: float = 0.0       # energy that left through the walls (positive = outflow)
+    terms_J: dict = field(default_factory=dict)   # energy each state term put in (negative = loss)
     source_power: float = 0.0     # W, of the step being taken
     wall_clock: float = field(default_factory=time.perf_counter)
+    _previous: dict = field(default_factory=dict, repr=False)   # powers at the step's start
+
+
+MAX_STEPS = int(np.iinfo(PETSc.IntType).max)    # TS counts its steps in a PetscInt
 
 
 class Stepper:
-    """Owns the TS and the per-step hooks; knows nothing of the physics that built L and S."""
+    """Owns the TS and the per-step hooks; knows nothing of the physics that built L and the terms.
 
-    def __init__(self, *, comm, mat, heat_capacity, source, wall_diag, wall_temperature,
+    ``terms``: terms.SourceTerm and terms.StateTerm objects (the effects' "term:*" products);
+    ``wall_coupling``: a Vec (rows' sums over wall neighbours, W/K) when Dirichlet walls are audited."""
+
+    def __init__(self, *, comm, mat, heat_capacity, terms=(), wall_coupling=None, wall_temperature=0.0,
                  ts_type, dt, explicit_scaled, temperature_bound, progress=None,
                  boundary_rule="trapezoid", should_stop=None):
         self.comm = comm
         self.mat = mat                        # A = M^-1 L (explicit) or L (implicit)
         self.M = heat_capacity                # Vec, J/K
-        self.source = source                  # .fill(t0, t1, out) -> local W, .moving; or None
-        self.wall_diag = wall_diag            # Vec or None: boundary power = wall_diag . (T - T_w)
+        self.sources = [t for t in terms if isinstance(t, SourceTerm)]
+        self.state_terms = [t for t in terms if isinstance(t, StateTerm)]
+        self.wall_coupling = wall_coupling
         self.wall_temperature = wall_temperature
-        self.ts_type = ts_type
-        self.dt = dt
-        self.explicit = explicit_scaled
+        self.ts_type, self.dt, self.explicit = ts_type, dt, explicit_scaled
         self.temperature_bound = temperature_bound   # callable(state) -> K
         self.progress = progress
         self.boundary_rule = boundary_rule
         self.should_stop = should_stop         # callable: stop after this step (e.g. SIGTERM)
         self.state = StepState()
         self.failure = None
-        self._build()
-
-    # -- set-up --------------------------------------------------------------------------
-    def _build(self):
-        mat = self.mat
         self.S = mat.createVecLeft()          # step-averaged source, W
         self.q = self.S.duplicate()           # S / M, K/s (explicit form)
         self.Minv = self.M.copy()
         self.Minv.reciprocal()
-        self._static_source = False
+        self._work = np.zeros(self.S.getLocalSize())
+        self.ts = self._make_ts()
+        self._static_source = not any(s.moving for s in self.sources)
+        self._set_source(0.0, self.dt)
+
+    # -- set-up --------------------------------------------------------------------------
+    def _make_ts(self):
         ts = PETSc.TS().create(comm=self.comm)
-        ts.setProblemType(PETSc.TS.ProblemType.LINEAR)
+        ts.setProblemType(PETSc.TS.ProblemType.LINEAR if not self.state_terms
+                          else PETSc.TS.ProblemType.NONLINEAR)
         ts.setType(self.ts_type)
+        self.F = self.mat.createVecLeft()
         if self.explicit:
-            self.F = mat.createVecLeft()
-
-            def rhs(ts_, t, u, f):
-                mat.mult(u, f)
-                f.axpy(1.0, self.q)
-            ts.setRHSFunction(rhs, self.F)
+            ts.setRHSFunction(self._rhs, self.F)
         else:
-            self.F = mat.createVecLeft()
-            self.J = mat.duplicate(copy=True)
-            self.work = self.M.duplicate()
-
-            def ifunction(ts_, t, u, udot, f):
-                mat.mult(u, f)
-                f.scale(-1.0)
-                self.work.pointwiseMult(self.M, udot)
-                f.axpy(1.0, self.work)
-                f.axpy(-1.0, self.S)
-
-            def ijacobian(ts_, t, u, udot, shift, J, P):
-                mat.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-                P.scale(-1.0)
-                d = self.M.copy()
-                d.scale(shift)
-                P.setDiagonal(d, addv=PETSc.InsertMode.ADD_VALUES)
-            ts.setIFunction(ifunction, self.F)
-            ts.setIJacobian(ijacobian, self.J, self.J)
-            ksp = ts.getKSP()
+            self.J = self.mat.duplicate(copy=True)
+            self._mdot = self.M.duplicate()
+            ts.setIFunction(self._ifunction, self.F)
+            ts.setIJacobian(self._ijacobian, self.J, self.J)
+            ksp = ts.getSNES().getKSP()
             ksp.setType("cg")
             ksp.getPC().setType("jacobi")
             ksp.setTolerances(rtol=1e-10, atol=1e-30)
         ts.setTime(0.0)
         ts.setTimeStep(self.dt)
         ts.setExactFinalTime(PETSc.TS.ExactFinalTime.MATCHSTEP)
-        ts.setMaxSteps(10 ** 9)
+        ts.setMaxSteps(MAX_STEPS)
         ts.setPreStep(self._prestep)
         ts.setPostStep(self._poststep)
         ts.setFromOptions()
         ts.setErrorIfStepFails(False)
-        self.ts = ts
-        if self.source is not None and not self.source.moving:
-            self._set_source(0.0, self.dt)
-            self._static_source = True
+        return ts
+
+    # -- the right-hand side ---------------------------------------------------------------
+    def _state_power(self, t, u):
+        """sum of the state terms' power per row [W] at u, in the work array (None without any)."""
+        if not self.state_terms:
+            return None
+        self._work[:] = 0.0
+        T = u.getArray(readonly=True)
+        for term in self.state_terms:
+            term.add(t, T, self._work)
+        return self._work
+
+    def _rhs(self, ts, t, u, f):                  # explicit: f = M^-1 (L u + S + terms(u))
+        self.mat.mult(u, f)
+        f.axpy(1.0, self.q)
+        extra = self._state_power(t, u)
+        if extra is not None:
+            with f as farr:
+                farr += extra * self.Minv.getArray(readonly=True)
+
+    def _ifunction(self, ts, t, u, udot, f):      # implicit: F = M udot - L u - S - terms(u)
+        self.mat.mult(u, f)
+        f.scale(-1.0)
+        self._mdot.pointwiseMult(self.M, udot)
+        f.axpy(1.0, self._mdot)
+        f.axpy(-1.0, self.S)
+        extra = self._state_power(t, u)
+        if extra is not None:
+            with f as farr:
+                farr -= extra
+
+    def _ijacobian(self, ts, t, u, udot, shift, J, P):   # shift M - L - d terms / dT
+        self.mat.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        P.scale(-1.0)
+        d = self.M.copy()
+        d.scale(shift)
+        if self.state_terms:
+            jac = np.zeros(self._work.size)
+            T = u.getArray(readonly=True)
+            for term in self.state_terms:
+                term.add_jacobian(t, T, jac)
+            with d as darr:
+                darr -= jac
+        P.setDiagonal(d, addv=PETSc.InsertMode.ADD_VALUES)
 
     def _set_source(self, t0, t1):
-        if self.source is None:
-            self.S.set(0.0)
-            power = 0.0
-        else:
-            with self.S as array:                       # straight into the Vec, no copy
-                local = self.source.fill(t0, t1, array)
-            power = self.comm.allreduce(local)
+        with self.S as array:                       # straight into the Vec, no copy
+            array[:] = 0.0
+            local = 0.0
+            for i, src in enumerate(self.sources):
+                if i == 0:
+                    local += src.fill(t0, t1, array)
+                else:
+                    extra = np.zeros(array.size)
+                    local += src.fill(t0, t1, extra)
+                    array += extra
         self.q.pointwiseMult(self.S, self.Minv)
-        self.state.source_power = power
+        self.state.source_power = self.comm.allreduce(local)
 
-    def _boundary_power(self, u) -> float:
-        if self.wall_diag is None:
-            return 0.0
-        # wall_diag (<= 0) . (T - T_wall): the power flowing into the body from the walls.
-        p = self.wall_diag.dot(u)
-        if self.wall_temperature:
-            p -= self.wall_temperature * self.wall_diag.sum()
-        return -p
+    # -- energy audit ----------------------------------------------------------------------
+    def _powers(self, t, u) -> dict:
+        """Powers into the body that the audit integrates over each step: the walls' (as outflow)
+        and each state term's, W (all ranks)."""
+        out = {}
+        if self.wall_coupling is not None:
+            # wall_coupling (<= 0) . (T - T_wall): the power flowing into the body from the walls
+            p = self.wall_coupling.dot(u)
+            if self.wall_temperature:
+                p -= self.wall_temperature * self.wall_coupling.sum()
+            out["boundary"] = -p
+        if self.state_terms:
+            T = u.getArray(readonly=True)
+            for term in self.state_terms:
+                out[term.name] = self.comm.allreduce(term.power(t, T))
+        return out
+
+    def _integrate(self, dt, new: dict):
+        st = self.state
+        for name, p_new in new.items():
+            p_old = st._previous.get(name, 0.0)
+            e = dt * {"left": p_old, "right": p_new}.get(self.boundary_rule, 0.5 * (p_old + p_new))
+            if name == "boundary":
+                st.boundary_J += e
+            else:
+                st.terms_J[name] = st.terms_J.get(name, 0.0) + e
+        st._previous = new
 
     # -- hooks ---------------------------------------------------------------------------
     def _prestep(self, ts):
-        if self.source is not None and not self._static_source:
+        if not self._static_source:
             t = ts.getTime()
             self._set_source(t, t + ts.getTimeStep())
 
     def _poststep(self, ts):
         st = self.state
         t_new = ts.getTime()
-        dt = t_new - st.t
         u = ts.getSolution()
-        st.deposited_J += st.source_power * dt
-        if self.wall_diag is not None:
-            p_new = self._boundary_power(u)
-            if self.boundary_rule == "left":
-                st.boundary_J += dt * st.boundary_power_prev
-            elif self.boundary_rule == "right":
-                st.boundary_J += dt * p_new
-            else:
-                st.boundary_J += 0.5 * dt * (st.boundary_power_prev + p_new)
-            st.boundary_power_prev = p_new
+        st.deposited_J += st.source_power * (t_new - st.t)
+        self._integrate(t_new - st.t, self._powers(t_new, u))
         st.step += 1
         st.t = t_new
-        tmax = u.norm(PETSc.NormType.INFINITY)
-        bound = self.temperature_bound(st)
-        cause = None
-        if not math.isfinite(tmax):
-            cause = "non-finite temperature"
-        elif tmax > bound:
-            cause = (f"temperature {tmax:.4g} K exceeds the bound {bound:.4g} K that the energy "
-                     "put in allows")
+        cause = self._guard(u)
         if cause:
             self.failure = RunFailure(f"step {st.step}, t = {t_new:.6g} s: {cause}", st.step, t_new, cause)
             ts.setConvergedReason(PETSc.TS.ConvergedReason.DIVERGED_STEP_REJECTED)
@@ -305,20 +255,31 @@ class Stepper:
         if self.should_stop is not None and self.should_stop():
             ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
 
+    def _guard(self, u):
+        tmax = u.norm(PETSc.NormType.INFINITY)
+        bound = self.temperature_bound(self.state)
+        if not math.isfinite(tmax):
+            return "non-finite temperature"
+        if tmax > bound:
+            return f"temperature {tmax:.4g} K exceeds the bound {bound:.4g} K that the energy put in allows"
+        return None
+
     # -- running -------------------------------------------------------------------------
     def start(self, u: PETSc.Vec):
         self.u = u
-        self.state.boundary_power_prev = self._boundary_power(u)
+        self.state._previous = self._powers(0.0, u)
         self.last_good = u.copy()
 
-    def advance_to(self, t_out: float):
-        """Step until t_out (MATCHSTEP shortens the last step); raises RunFailure on a guard."""
+    def advance_to(self, t_out: float, max_steps: int | None = None) -> bool:
+        """Step until t_out (MATCHSTEP shortens the last step), or for at most ``max_steps`` steps;
+        True when t_out was reached.  Raises RunFailure on a guard or a failed step."""
         ts = self.ts
         if t_out - self.state.t <= 1e-12 * max(t_out, 1e-300):
-            return
+            return True
         self.last_good = self.u.copy()
         ts.setTimeStep(self.dt)     # adaptive schemes restart each segment from the scene's dt
         ts.setMaxTime(t_out)
+        ts.setMaxSteps(MAX_STEPS if max_steps is None else min(MAX_STEPS, ts.getStepNumber() + max_steps))
         ts.solve(self.u)
         reason = ts.getConvergedReason()
         if self.failure is not None:
@@ -327,9 +288,12 @@ class Stepper:
             raise RunFailure(f"step {self.state.step + 1}, t = {ts.getTime():.6g} s: the time step "
                              f"failed ({_reason_name(reason)}); try a smaller -ts_time_step or another "
                              "-ts_type", self.state.step + 1, ts.getTime(), _reason_name(reason))
+        if reason != PETSc.TS.ConvergedReason.CONVERGED_TIME:
+            return False             # stopped by max_steps or by should_stop: the clock stays true
         # Snap the clock to the output time so round-off does not leave a sliver step behind.
         ts.setTime(t_out)
         self.state.t = t_out
+        return True
 
 
 def _reason_name(reason: int) -> str:

@@ -218,21 +218,3 @@ def _fitted_depth(lat_x, s_x, tree, lat_e, s_e, dx, idw_radius):
         entry[idx] = sol[:, 0]
     depth[reach] = s_x[reach] - entry[reach] + 0.5 * dx
     return depth
-
-
-def tangent_planes(x, x_surface, n_surface, dx, radius):
-    """For each point, the tangent plane of the body's surface at its nearest surface particle:
-    (point on the plane (n, 3), outward normal (n, 3), has_plane (n,) bool).  The plane lies half
-    a cell beyond the surface particle's centre (SPEC 5.5); points farther than ``radius`` from
-    every surface particle get no plane (no ghost of theirs can reach a neighbour)."""
-    n = x.shape[0]
-    point = np.zeros((n, 3))
-    normal = np.zeros((n, 3))
-    has = np.zeros(n, dtype=bool)
-    if x_surface.shape[0] == 0 or n == 0:
-        return point, normal, has
-    dist, j = cKDTree(x_surface).query(x, k=1)
-    has = (dist < radius + dx) & (np.linalg.norm(n_surface[j], axis=1) > 0.5)
-    normal[has] = n_surface[j[has]]
-    point[has] = x_surface[j[has]] + 0.5 * dx * normal[has]
-    return point, normal, has

@@ -11,6 +11,7 @@ from sphpetsc.geometry import build_particles, free_planes
 from sphpetsc.partition import local_particles, make_layout
 from sphpetsc.petsc_operator import petsc_operator
 from sphpetsc.scene import load_scene
+from sphpetsc.treatments import MirrorPlanes, NoTreatment
 
 comm = MPI.COMM_WORLD
 case, *overrides = sys.argv[1:]
@@ -18,7 +19,8 @@ s = load_scene(case, overrides)
 p = build_particles(s)
 lay = make_layout(p, comm.size, comm.rank)
 ids = local_particles(p, lay, 2 * s.h)
-options = dict(h=s.h, mirror_planes=free_planes(s) if s.sph.surface_treatment == "mirror" else ())
+treatment = MirrorPlanes(tuple(free_planes(s))) if s.sph.surface_treatment == "mirror" else NoTreatment()
+options = dict(h=s.h, treatment=treatment)
 ref = assemble_rows(p, lay, ids, **options)
 cap = p.heat_capacity[lay.owned]
 worst = 0.0

@@ -37,7 +37,7 @@ CASES = [
     ("velocity-and-nu", ["moving-cuboid", "--set", "laser.velocity=0.1"], None, "laser.nu"),
     ("negative-dt", ["static-cuboid", "--set", "run.dt=-1e-7"], None, "run.dt"),
     ("negative-end", ["static-cuboid", "--set", "run.end_tau=-1"], None, "run.end_tau"),
-    ("output-after-end", ["static-cuboid", "--set", "run.output_every_tau=5"], None, "run.output_every_tau"),
+    ("run-of-years", ["static-cuboid", "--set", "laser.w0=1"], None, "would take about"),
     ("dt-above-stable", ["static-cuboid", "--set", "run.dt=5e-4"], None,
      "exceeds the explicit stability limit"),
     ("unknown-ts-type", ["static-cuboid", "-ts_type", "eulr"], None, "-ts_type"),

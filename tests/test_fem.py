@@ -1,16 +1,22 @@
-"""reference_fem: gmsh meshes with named boundaries, P1/P2 solves, probes, energy, the CLI.
+"""reference_fem: gmsh meshes with named boundaries, P1/P2 solves, probes, energy, accuracy
+against the analytic solution under refinement, the layering rule, the CLI.
 
-Meshes are coarse (level -4 .. -2: a few hundred to a few thousand tetrahedra) and runs short,
-so the file runs in well under a minute; the accuracy figures themselves come from the default
-mesh (see the package docstrings and the refinement study).
+Meshes are coarse (level -4 .. -1: a few hundred to ten thousand dofs) and runs short, so the
+file runs in well under a minute; the figures on the default and finer meshes are in
+benchmarks/results/fem_refinement.md (python -m benchmarks.accuracy.fem_refinement).
 """
 
+import ast
 import json
 import signal
+import subprocess
+import sys
 
+import gmsh
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import ROOT, run_cli
+from scipy.special import erf
 
 from sphpetsc.scene import load_scene
 
@@ -89,8 +95,6 @@ def test_hemisphere_mesh(hemi, hemi_mesh):
 
 
 def test_gmsh_left_clean(cuboid):
-    import gmsh
-
     before = signal.getsignal(signal.SIGINT)
     build_mesh(cuboid, level=-4)
     assert not gmsh.isInitialized()
@@ -149,7 +153,6 @@ def test_probe_curved_hemisphere(hemi, hemi_mesh):
 def test_absorbed_power_independent_checks(cuboid, hemi):
     las = cuboid.laser
     lx, ly, lz = cuboid.body_size
-    from scipy.special import erf
     exact = las.power * erf(lx / 2 / las.w0) * erf(ly / 2 / las.w0) * -np.expm1(-las.alpha * lz)
     assert src.absorbed_power(cuboid, 0.0) == pytest.approx(exact, rel=1e-12)
     # hemisphere: brute-force column sum on a fine lateral grid against the depth/disk quadrature
@@ -201,11 +204,10 @@ def test_hemisphere_and_moving_deposition(hemi, hemi_mesh):
 # ---------------------------------------------------------------------------------------------
 # solves
 
-def test_p1_p2_outputs_and_accuracy(cuboid, cuboid_mesh):
+def test_p1_p2_outputs(cuboid, cuboid_mesh):
     scene = load_scene("static-cuboid", ["run.end_tau=0.5", "run.output_every_tau=0.2"])
     times = [scene.time_of_tau(t) for t in scene.output_taus]
     pts = errors.all_surface_points(scene, times)
-    errs = {}
     for order in (1, 2):
         r = solve(scene, order=order, fem_mesh=cuboid_mesh, probe_points=pts)
         assert list(r.taus) == [0.2, 0.4, 0.5]
@@ -213,8 +215,8 @@ def test_p1_p2_outputs_and_accuracy(cuboid, cuboid_mesh):
         assert r.probe_values.shape == (3, pts.shape[1])
         assert r.summary["element_order"] == order
         assert r.T_final.shape == (r.basis.N,)
-        errs[order] = errors.error_vs_analytic(scene, r)["by_tau"]["0.4"]
-    assert errs[2] < 10.0 and errs[2] < errs[1] / 4      # coarse mesh: P2 is the accurate one
+        e = errors.error_vs_analytic(scene, r)
+        assert set(e["by_tau"]) == {"0.2", "0.4", "0.5"} and e["points"] == 441
 
 
 def test_dt_halving_changes_little(cuboid, cuboid_mesh):
@@ -223,6 +225,125 @@ def test_dt_halving_changes_little(cuboid, cuboid_mesh):
     b = solve(cuboid, order=1, fem_mesh=cuboid_mesh, probe_points=pts, dt=cuboid.time_of_tau(0.01))
     assert a.summary["steps"] < b.summary["steps"]
     assert np.max(np.abs(a.probe_values - b.probe_values) / np.abs(b.probe_values)) < 2e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# accuracy against the analytic solution: the static cuboid, eq. 10 on the top surface, through
+# the CLI's refinement study as a user runs it.  Measured here (levels -3 / -2 / -1, end tau 1,
+# default dt tau 0.02; the maximum over tau is at tau 0.2 on every level):
+#   P1: tau 1  28.80 / 15.24 / 7.31 %,    max 43.36 / 25.09 / 12.92 %,  order (least squares) 1.98
+#   P2: tau 1  2.735 / 0.925 / 0.335 %,   max 6.357 / 2.239 / 0.921 %,  order 3.03
+# The error bounds are the measured values + 15 %; pairwise orders were 1.84, 2.12 (P1) and
+# 3.13, 2.93 (P2), inside the ranges asserted below.
+
+STUDY_LEVELS = (-3, -2, -1)
+MARGIN = 1.15
+MEASURED = {
+    1: {"tau1": (28.80, 15.24, 7.31), "max": (43.36, 25.09, 12.92), "order_range": (1.7, 2.3),
+        "deposited_vs_absorbed": 2.48e-6},
+    2: {"tau1": (2.735, 0.925, 0.335), "max": (6.357, 2.239, 0.921), "order_range": (2.6, 3.4),
+        "deposited_vs_absorbed": 1.80e-7},
+}
+
+
+@pytest.fixture(scope="module")
+def refinement(tmp_path_factory):
+    """{order: summary.json of ``--refine-study=-3,-2,-1``}; energy and the rest are the finest level's."""
+    summaries = {}
+    for order in (1, 2):
+        out = tmp_path_factory.mktemp(f"refine-p{order}")
+        run_cli(["static-cuboid", "--set", "run.end_tau=1", "--order", order,
+                 "--refine-study=" + ",".join(map(str, STUDY_LEVELS)), "--out", out],
+                module="reference_fem", timeout=300, check=0)
+        summaries[order] = json.loads((out / "summary.json").read_text())
+    return summaries
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_error_vs_analytic_within_measured_bounds(refinement, order):
+    rows = refinement[order]["refinement"]
+    assert [r["level"] for r in rows] == list(STUDY_LEVELS)
+    for row, tau1, worst in zip(rows, MEASURED[order]["tau1"], MEASURED[order]["max"]):
+        assert row["tau"] == 1.0
+        assert row["error_percent"] < MARGIN * tau1, row
+        assert row["max_error_percent"] < MARGIN * worst, row
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_error_falls_at_the_element_order(refinement, order):
+    # P1: 2 (nodal, second order), P2: 3; a lower order means a regression in the assembly,
+    # the source quadrature or the mesh grading
+    lo, hi = MEASURED[order]["order_range"]
+    rows = refinement[order]["refinement"]
+    assert lo < refinement[order]["observed_order"] < hi
+    for row in rows[1:]:
+        assert lo < row["order_vs_previous"] < hi, row
+
+
+def test_p2_far_more_accurate_than_p1(refinement):
+    # measured P1 / P2 error at tau 1: 10.5, 16.5, 21.8 on levels -3, -2, -1 (bounds: / 1.15)
+    for p1, p2, factor in zip(refinement[1]["refinement"], refinement[2]["refinement"], (9.0, 14.0, 18.0)):
+        assert p1["error_percent"] > factor * p2["error_percent"], (p1["level"], p1["error_percent"],
+                                                                    p2["error_percent"])
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_energy_audit_bounds(refinement, order):
+    e = refinement[order]["energy"]                  # level -1
+    bound = MARGIN * MEASURED[order]["deposited_vs_absorbed"]
+    assert abs(e["deposited_vs_absorbed"]) < bound
+    assert abs(e["deposited_vs_absorbed_power_t0"]) < bound      # static spot: the same ratio
+    # deposited = stored + boundary to the linear solver's tolerance (CG, rtol 1e-12); measured
+    # 1.2e-12 (P1) and 1.5e-13 (P2)
+    assert abs(e["relative_imbalance"]) < 1e-11
+
+
+# ---------------------------------------------------------------------------------------------
+# layering (DESIGN: reference_fem may use the shared scene schema and judging pieces, never the
+# SPH solver)
+
+SHARED = {"sphpetsc", "sphpetsc.scene", "sphpetsc.errors",      # errors: where SceneError lives
+          "sphpetsc.reference", "sphpetsc.analytic", "sphpetsc.path", "sphpetsc.output"}
+
+
+def _module_level_imports(tree):
+    """Import nodes at module level, including a top-level try/except ImportError block."""
+    nodes = []
+    for stmt in tree.body:
+        block = [stmt]
+        if isinstance(stmt, ast.Try):
+            block = stmt.body + [s for h in stmt.handlers for s in h.body]
+        nodes += [s for s in block if isinstance(s, (ast.Import, ast.ImportFrom))]
+    return nodes
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "reference_fem").glob("*.py")), ids=lambda p: p.name)
+def test_reference_fem_imports_shared_pieces_at_module_level(path):
+    tree = ast.parse(path.read_text())
+    every = [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    top = _module_level_imports(tree)
+    assert len(every) == len(top), [n.lineno for n in every if n not in top]
+    names = [a.name for n in top if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module for n in top if isinstance(n, ast.ImportFrom) and n.level == 0]
+    assert {m for m in names if m.split(".")[0] == "sphpetsc"} <= SHARED
+
+
+# The SPH machinery that builds and steps a run.  Importing the shared scene schema loads the
+# effects' declarations (each effect brings its own scene table: sphpetsc/effects/base.py) and the
+# physics modules they are written with, but never this.
+SPH_SOLVER = {"sphpetsc.solver", "sphpetsc.simulation", "sphpetsc.march", "sphpetsc.problem",
+              "sphpetsc.stepping", "sphpetsc.stability", "sphpetsc.petsc_operator", "sphpetsc.cli",
+              "sphpetsc.observers", "sphpetsc.results", "sphpetsc.partition"}
+
+
+def test_importing_reference_fem_loads_no_sph_solver():
+    code = ("import sys, reference_fem, reference_fem.cli, reference_fem.errors; "
+            "print(' '.join(m for m in sys.modules if m.split('.')[0] == 'sphpetsc'))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          check=True, timeout=120)
+    loaded = set(proc.stdout.split())
+    assert SHARED <= loaded | {"sphpetsc.errors"}
+    assert not loaded & SPH_SOLVER, f"importing reference_fem loads the SPH solver: {sorted(loaded & SPH_SOLVER)}"
 
 
 # ---------------------------------------------------------------------------------------------

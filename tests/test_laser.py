@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from sphpetsc.geometry import build_particles
-from sphpetsc.laser import Beam, Deposition, absorbed_power_box
+from sphpetsc.absorption import absorbed_power
+from sphpetsc.laser import Beam, Deposition
+from sphpetsc.path import LinearPath
 from sphpetsc.scene import load_scene
 
 
@@ -17,7 +19,7 @@ def _deposit(overrides, t0=0.0, t1=5e-7):
     cell = p.cell[:p.n_solid]
     dep = Deposition(lateral=cell[:, :2], depth=-cell[:, 2], dx=p.dx)
     beam = Beam.from_scene(s)
-    return s, cell, dep.power(beam, t0, t1), absorbed_power_box(beam, s.body_size, t0, t1)
+    return s, cell, dep.power(beam, t0, t1), absorbed_power(s, t0, t1)
 
 
 @pytest.mark.parametrize("overrides", [[], ["laser.radius='caustic'"], ["laser.nu=25"],
@@ -61,7 +63,7 @@ def test_spot_far_off_the_body_deposits_nothing(point_mode, radius):
     cell = p.cell[:p.n_solid]
     nodes = tuple(np.unique(cell[:, a]) for a in (0, 1)) if point_mode else None
     dep = Deposition(lateral=cell[:, :2], depth=-cell[:, 2], dx=p.dx, nodes=nodes)
-    beam = dataclasses.replace(Beam.from_scene(s), x0=-1e-2)          # 1000 w0 away
+    beam = dataclasses.replace(Beam.from_scene(s), path=LinearPath(-1e-2, 0.0, s.velocity))   # 1000 w0 away
     out = np.full(cell.shape[0], np.nan)
     assert dep.fill(beam, 0.0, 5e-7, out) == 0.0
     assert np.all(out == 0.0)

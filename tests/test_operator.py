@@ -33,7 +33,7 @@ def test_kernel_normalised_and_F_is_derivative():
 
 
 def test_lattice_counts_and_walls():
-    s = load_scene("static-cuboid", ["particles.per_side=11"])
+    s = load_scene("static-cuboid", ["particles.per_side=11", "sph.h_ratio=2.5"])
     p = build_particles(s)
     nx, ny, nz = s.lattice_shape
     assert p.n_solid == nx * ny * nz

@@ -19,7 +19,7 @@ def test_neumann_energy_audit_500_steps(tmp_path):
     assert e["relative_imbalance"] < 1e-10
     assert e["deposited_vs_absorbed"] < 1e-10
     assert e["boundary_J"] == 0.0
-    assert summary["effects"] == ["conduction", "depth_plane", "laser_static"]
+    assert summary["effects"] == ["conduction+mirror", "depth_plane", "laser_static"]
     for name in ("fields.pvd", "probes.csv", "fields_0000.vtu"):
         assert (out / name).exists()
 

@@ -3,15 +3,34 @@ import pytest
 from sphpetsc.scene import SceneError, builtin_cases, load_scene, parse_override
 
 
-def test_builtin_cases_load_with_paper_defaults():
+def test_builtin_cases_load_with_paper_data():
     assert {"static-cuboid", "neumann-cuboid"} <= set(builtin_cases())
     s = load_scene("static-cuboid")
     assert s.lattice_shape == (31, 31, 16)
     assert s.material.diffusivity == pytest.approx(1e-7)
     assert s.laser.power == 0.01 and s.laser.w0 == 1e-5 and s.laser.alpha == 2e5
-    assert s.run.dt == 5e-7 and s.sph.h_ratio == 2.5
+    assert s.run.dt == 5e-7
     assert s.boundary.dirichlet == ("xmin", "xmax", "ymin", "ymax", "zmin")
     assert load_scene("neumann-cuboid").boundary.dirichlet == ()
+
+
+@pytest.mark.parametrize("case,method,expected", [
+    ("static-cuboid", "accurate", (1.5, "mirror")), ("hemisphere", "accurate", (1.5, "corrected")),
+    ("static-cuboid", "paper", (2.5, "none", "standard")), ("hemisphere", "paper", (2.5, "none", "standard"))])
+def test_method_chooses_the_sph_defaults(case, method, expected):
+    """sph.method picks h_ratio, surface treatment and Laplacian; explicit keys win over it."""
+    s = load_scene(case, [f"sph.method='{method}'"])
+    assert (s.sph.h_ratio, s.sph.surface_treatment, s.sph.laplacian)[:len(expected)] == expected
+    own = load_scene(case, [f"sph.method='{method}'", "sph.h_ratio=2.0", "sph.surface_treatment='none'"])
+    assert own.sph.h_ratio == 2.0 and own.sph.surface_treatment == "none"
+    assert load_scene(case).sph.method == "accurate"
+
+
+def test_outputs_clipped_to_the_run():
+    """An output interval longer than the run gives one output, at its end (not an error)."""
+    s = load_scene("static-cuboid", ["run.end_tau=0.05"])
+    assert s.output_taus == (0.05,)
+    assert load_scene("static-cuboid", ["run.end_tau=0.5", "run.output_every_tau=0.2"]).output_taus == (0.2, 0.4, 0.5)
 
 
 @pytest.mark.parametrize("n,shape", [(31, (31, 31, 16)), (41, (41, 41, 21)), (51, (51, 51, 26))])

@@ -11,6 +11,8 @@ from sphpetsc.conduction import assemble_rows
 from sphpetsc.geometry import build_particles, free_planes
 from sphpetsc.partition import local_particles, make_layout
 from sphpetsc.scene import load_scene
+from sphpetsc.surface import detect
+from sphpetsc.treatments import MirrorPlanes, NoTreatment, TangentPlanes
 
 pytestmark = pytest.mark.stability
 TINY = ["--set", "particles.per_side=11", "--no-fields", "--quiet"]
@@ -90,16 +92,15 @@ def test_jittered_matrix_is_an_m_matrix(tmp_path, treatment, laplacian, promise)
                                       f"sph.surface_treatment='{treatment}'", f"sph.laplacian='{laplacian}'"])
     p = build_particles(s)
     lay = make_layout(p, 1, 0)
-    planes = free_planes(s) if treatment == "mirror" else ()
     ids = local_particles(p, lay, 2 * s.h)
-    tangent = None
+    chosen = NoTreatment()
+    if treatment == "mirror":
+        chosen = MirrorPlanes(tuple(free_planes(s)))
     if treatment == "corrected":
-        from sphpetsc.surface import detect, tangent_planes
         r = detect(p.x[ids], p.volume[ids], ~p.wall[ids], lay.n_local, h=s.h, dx=p.dx)
         sid = ids[:lay.n_local][r.flag]
-        tangent = tangent_planes(p.x[ids], p.x[sid], r.normal[r.flag], p.dx, 2 * s.h)
-    L = assemble_rows(p, lay, ids, h=s.h, mirror_planes=planes, laplacian=laplacian,
-                      tangent_planes=tangent).matrix
+        chosen = TangentPlanes.at_nearest(p.x[ids], p.x[sid], r.normal[r.flag], p.dx, 2 * s.h)
+    L = assemble_rows(p, lay, ids, h=s.h, laplacian=laplacian, treatment=chosen).matrix
     A = sp.diags(1 / p.heat_capacity[lay.order]) @ L          # dT/dt = A T + q
     A = A.toarray()
     off = A - np.diag(np.diag(A))
@@ -143,7 +144,8 @@ def test_jittered_hemisphere_surface(tmp_path):
     assert not f["surface"][sol][d > 2.5 * dx].any()        # no interior particle flagged
     reached = np.isfinite(f["depth"][sol])
     assert reached.sum() > 0 and np.isfinite(f["depth"][sol][reached]).all()
-    assert s["energy"]["deposited_vs_absorbed"] < 1e-10
+    # against the exact body's absorption: the lattice's terraces (+2.6e-8 at 19 per side, unjittered)
+    assert s["energy"]["deposited_vs_absorbed"] < 1e-7
 
 
 def test_steady_state_with_dirichlet_walls(tmp_path):

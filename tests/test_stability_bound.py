@@ -9,7 +9,7 @@ from sphpetsc.conduction import assemble_rows
 from sphpetsc.geometry import build_particles
 from sphpetsc.partition import local_particles, make_layout
 from sphpetsc.scene import load_scene
-from sphpetsc.stepping import stability_bound
+from sphpetsc.stability import stability_bound
 
 
 @pytest.mark.parametrize("n,h", [(9, 1.5), (9, 2.5), (13, 1.5), (13, 2.5)])

@@ -71,7 +71,9 @@ def test_hemisphere_identical_on_1_2_3_ranks(tmp_path):
                  "--no-fields", "--out", out], ranks=ranks, check=0)
         res.append(read_run(out))
     (s1, f1) = res[0]
-    assert s1["energy"]["deposited_vs_absorbed"] < 1e-10
+    # against the exact body's absorption (absorption.py): the terraced lattice body differs from
+    # the sphere by what its columns absorb (measured +2.6e-8 at 19 per side; tests/test_absorption.py)
+    assert 0 < s1["energy"]["deposited_vs_absorbed"] < 1e-7
     assert s1["energy"]["relative_imbalance"] < 1e-10
     sol = ~f1["wall"]
     assert np.isfinite(f1["depth"][sol]).all()

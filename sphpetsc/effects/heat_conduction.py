@@ -1,0 +1,43 @@
+"""Heat conduction: the SPH operator's rows (conduction.py) with the scene's surface treatment
+(treatments.py).  The problem builder streams the rows into the PETSc matrix."""
+
+from __future__ import annotations
+
+from ..conduction import row_blocks
+from ..geometry import free_planes
+from ..kernels import SUPPORT
+from ..treatments import MirrorPlanes, NoTreatment, TangentPlanes
+from .base import Effect
+
+
+class Conduction(Effect):
+    name = "conduction"
+
+    def needs(self, scene):
+        return ("surface",) if scene.sph.surface_treatment == "corrected" else ()
+
+    def provides(self, scene):
+        return ("conduction_rows",)
+
+    def label(self, scene):
+        t = scene.sph.surface_treatment
+        return "conduction" + ("" if t == "none" else f"+{t}") + (
+            "+fourth_order" if scene.sph.laplacian == "fourth_order" else "")
+
+    def build(self, ctx):
+        s = ctx.scene
+        rows = row_blocks(ctx.particles, ctx.layout, ctx.local_ids, h=s.h, kernel=s.sph.kernel,
+                          mean=s.sph.conductivity_mean, laplacian=s.sph.laplacian,
+                          treatment=self.treatment(ctx))
+        return {"conduction_rows": rows}
+
+    @staticmethod
+    def treatment(ctx):
+        s, parts = ctx.scene, ctx.particles
+        if s.sph.surface_treatment == "mirror":
+            return MirrorPlanes(tuple(free_planes(s)))
+        if s.sph.surface_treatment == "corrected":
+            found = ctx["surface"]
+            return TangentPlanes.at_nearest(parts.x[ctx.local_ids], parts.x[found.ids], found.normals,
+                                            parts.dx, SUPPORT * s.h)
+        return NoTreatment()

@@ -1,0 +1,39 @@
+"""The laser as a source term that acts at every step: built once for a static spot, integrated
+over each step for a moving one (laser.py: Beam, Deposition, ColumnNormalised)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..laser import Beam, BeamSource, Deposition, column_deposition
+from .base import Effect
+
+
+class LaserSource(Effect):
+    name = "laser"
+
+    @staticmethod
+    def active(scene):
+        return scene.has_laser
+
+    def needs(self, scene):
+        return ("entry",)
+
+    def provides(self, scene):
+        return ("term:laser",)
+
+    def label(self, scene):
+        return ("laser_moving" if scene.velocity else "laser_static") + (
+            "+radius_caustic" if scene.laser.radius == "caustic" else "")
+
+    def build(self, ctx):
+        s, entry, dx = ctx.scene, ctx["entry"], ctx.particles.dx
+        nodes = None
+        if s.laser.deposition == "point":
+            # the distinct lateral cell-centre coordinates of the whole lattice, per axis
+            nodes = tuple(np.unique(np.round(entry.lateral_all[:, a] / dx, 6)) * dx for a in (0, 1))
+        deposition = Deposition(lateral=entry.lateral, depth=entry.depth, dx=dx, nodes=nodes)
+        if entry.reached_all is not None:       # a detected depth: normalise each beam column
+            deposition = column_deposition(deposition, entry.lateral_all, entry.reached_all, ctx.comm,
+                                           ctx.owned)
+        return {"term:laser": BeamSource(deposition, Beam.from_scene(s))}

@@ -1,0 +1,52 @@
+"""Marrone surface detection (SPEC section 5) as an effect: only where a scene needs the surface
+(a curved or unknown entry surface, or the "corrected" surface treatment)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import surface
+from .base import Effect
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceSet:
+    """The detected free-surface particles: all of them on every rank (id order, so the result does
+    not depend on the rank count), and this rank's rows' flags and normals."""
+    ids: np.ndarray            # (n_surface,) particle ids
+    normals: np.ndarray        # (n_surface, 3) outward unit normals
+    flag_rows: np.ndarray      # (n_local,) bool
+    normal_rows: np.ndarray    # (n_local, 3), zero where not surface
+
+
+def detects_depth(scene) -> bool:
+    """The beam-entry depth comes from the detected surface (not from a declared flat top)."""
+    return scene.has_laser and (scene.laser.depth == "detect" or
+                                (scene.laser.depth == "auto" and scene.geometry.shape != "cuboid"))
+
+
+class SurfaceDetection(Effect):
+    name = "surface_detection"
+
+    @staticmethod
+    def active(scene):
+        return detects_depth(scene) or scene.sph.surface_treatment == "corrected"
+
+    def provides(self, scene):
+        return ("surface",)
+
+    def build(self, ctx):
+        s, parts, ids = ctx.scene, ctx.particles, ctx.local_ids
+        sp = s.surface
+        params = surface.SurfaceParameters(threshold=sp.threshold, scan_factor=sp.scan_factor,
+                                           angle=np.radians(sp.scan_angle_deg), idw_radius=sp.idw_radius)
+        rows = surface.detect(parts.x[ids], parts.volume[ids], ~parts.wall[ids], ctx.layout.n_local, h=s.h,
+                              dx=parts.dx, kernel=s.sph.kernel, params=params)
+        gathered = ctx.comm.allgather((ctx.owned[rows.flag], rows.normal[rows.flag]))
+        sid = np.concatenate([g[0] for g in gathered])
+        snormal = np.concatenate([g[1] for g in gathered]) if sid.size else np.zeros((0, 3))
+        order = np.argsort(sid)
+        return {"surface": SurfaceSet(ids=sid[order], normals=snormal[order], flag_rows=rows.flag,
+                                      normal_rows=rows.normal)}

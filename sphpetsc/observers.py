@@ -1,0 +1,174 @@
+"""Observers: what a run measures and writes at each output time (the third of a run's four steps).
+
+The march calls ``on_output(out)`` on rank 0 at every output time with the whole temperature field
+(solid particles, id order); each observer may return a fragment for the log line, contributes its
+part to the summary (``summary()``) and writes its files at the end (``finish(out_dir)``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import output, reference
+from .probes import Probes, surface_layer
+
+
+@dataclass
+class Output:
+    """One output time, as the observers see it (rank 0)."""
+    index: int
+    tau: float
+    t: float
+    T: np.ndarray         # (n_solid,) temperature rise, id order
+    stored_J: float       # sum m c T over the body
+
+
+class Observer:
+    def on_output(self, out: Output) -> str | None:
+        return None
+
+    def summary(self) -> dict:
+        return {}
+
+    def finish(self, out_dir: Path | None) -> list:
+        """Write this observer's files into out_dir; return their names."""
+        return []
+
+
+class MaximumPrinciple(Observer):
+    """The discrete maximum principle: no temperature below the initial minimum (T = 0, walls at
+    T_wall).  Checked at the output times; the first violation is reported with a hint."""
+
+    def __init__(self, t_floor, ts_type, dt, say):
+        self.floor, self.ts_type, self.dt, self.say = t_floor, ts_type, dt, say
+        self.violation, self.warnings = None, []
+
+    def on_output(self, out):
+        tmax, tmin = float(out.T.max()), float(out.T.min())
+        if self.violation is None and tmin < self.floor - 1e-9 * max(abs(tmax), 1e-300):
+            self.violation = {"tau": out.tau, "min_T": tmin, "max_T": tmax}
+            msg = (f"discrete maximum principle violated at tau {out.tau:g}: min T = {tmin:.4g} K below "
+                   f"the initial minimum {self.floor:g} K ({self.ts_type}, dt {self.dt:.3g} s); an "
+                   "L-stable scheme (beuler, bdf) or a smaller step avoids it")
+            self.warnings.append(msg)
+            self.say(f"[sphpetsc] warning: {msg}")
+        return f"Tmax {tmax:.5g} K"
+
+    def summary(self):
+        return {"maximum_principle": {"violated": self.violation is not None, **(self.violation or {})},
+                "warnings": self.warnings}
+
+
+class BeamCentre(Observer):
+    """The top particle on the beam axis (which moves with the spot)."""
+
+    def __init__(self, probes: Probes):
+        self.probes, self.history = probes, []
+
+    def on_output(self, out):
+        axis = self.probes.axis(out.t)
+        T = float(out.T[axis[0]]) if axis.size else float("nan")
+        self.history.append({"tau": out.tau, "t": out.t, "T": T, "stored_J": out.stored_J})
+
+    def summary(self):
+        return {"beam_centre_history": self.history}
+
+
+class AnalyticError(Observer):
+    """Paper eq. 10 against the analytic solution over the top particle layer within 3 w0 of the
+    spot (reference.py: where the analytic solution applies)."""
+
+    def __init__(self, scene, views, dx):
+        self.scene, self.x, self.depth = scene, views.x, views.depth
+        self.surface = surface_layer(views.depth, dx)
+        self.by_tau = {}
+
+    def on_output(self, out):
+        sel = self.surface & reference.near_spot(self.x, self.scene, out.t)
+        ref = reference.analytic_field(self.scene, self.x[sel], self.depth[sel], out.t)
+        err = reference.eq10(out.T[sel], ref)
+        self.by_tau[f"{out.tau:g}"] = err
+        return f"eq10 {err:.3f} %"
+
+    def summary(self):
+        worst = max(self.by_tau, key=self.by_tau.get) if self.by_tau else None
+        return {"error_vs_analytic": {"metric": "eq10_surface", "by_tau": self.by_tau,
+                                      "max": self.by_tau[worst] if worst else None,
+                                      "tau_of_max": float(worst) if worst else None}}
+
+
+class ProbeFile(Observer):
+    """probes.csv: the temperatures along the beam axis and along the surface line at each output."""
+
+    def __init__(self, probes: Probes, x):
+        self.probes, self.x, self.rows = probes, x, []
+
+    def on_output(self, out):
+        self.rows += self.probes.rows(out.t, out.tau, out.T, self.x)
+
+    def finish(self, out_dir):
+        if out_dir is None or not self.rows:
+            return []
+        output.write_csv(out_dir / "probes.csv", ["tau", "t_s", "line", "x_m", "y_m", "z_m", "depth_m", "T_K"],
+                         self.rows)
+        return ["probes.csv"]
+
+
+class FieldFiles(Observer):
+    """fields_<k>.vtu at every output time and fields.pvd listing them (ParaView)."""
+
+    def __init__(self, out_dir, particles, t_wall):
+        self.out_dir, self.particles, self.t_wall, self.entries = out_dir, particles, t_wall, []
+
+    def on_output(self, out):
+        p = self.particles
+        name = f"fields_{out.index:04d}.vtu"
+        fields = {"T": np.concatenate([out.T, np.full(p.n - p.n_solid, self.t_wall)]),
+                  "wall": p.wall.astype(np.uint8)}
+        output.write_vtu(self.out_dir / name, p.x, fields)
+        self.entries.append((out.t, name))
+
+    def finish(self, out_dir):
+        if not self.entries:
+            return []
+        output.write_pvd(self.out_dir / "fields.pvd", self.entries)
+        return ["fields.pvd"] + [name for _, name in self.entries]
+
+
+class SurfaceHistory(Observer):
+    """surface_history.npz: the thermal history of the top particle layer within ``radius_w0`` spot
+    radii of the spot's track, at every output time (the particles eq. 10 looks at, whatever the
+    reference): tau (n_t,), t (n_t,), id (n,), x (n, 3), depth (n,), T (n_t, n)."""
+
+    def __init__(self, scene, views, dx, radius_w0=3.0):
+        x0, x1 = scene.path.x_range(scene.end_time)
+        lo = np.clip(views.x[:, 0], x0, x1)
+        near = np.hypot(views.x[:, 0] - lo, views.x[:, 1] - scene.path.y0) <= radius_w0 * scene.laser.w0
+        self.ids = np.flatnonzero(surface_layer(views.depth, dx) & near)
+        self.views, self.taus, self.times, self.T = views, [], [], []
+
+    def on_output(self, out):
+        self.taus.append(out.tau)
+        self.times.append(out.t)
+        self.T.append(out.T[self.ids])
+
+    def finish(self, out_dir):
+        if out_dir is None or not self.T:
+            return []
+        v = self.views
+        output.write_npz(out_dir / "surface_history.npz", tau=np.array(self.taus), t=np.array(self.times),
+                         id=self.ids, x=v.x[self.ids], depth=v.depth[self.ids], T=np.array(self.T))
+        return ["surface_history.npz"]
+
+
+class Snapshots(Observer):
+    """Keeps (tau, t, T) of every output time in memory (plots, cross-checks)."""
+
+    def __init__(self):
+        self.snapshots = []
+
+    def on_output(self, out):
+        self.snapshots.append((out.tau, out.t, out.T))

@@ -1,0 +1,50 @@
+"""Which particles a measurement looks at: the top particle layer, the beam column under a point,
+the surface line through the spot.  One definition of each, used by the observers, the plots and
+the cross-checks (arrays of solid particles in id order)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+_TIE = 1 + 1e-9      # lattice coordinates exactly half a cell away belong to both sides: take them
+
+
+def surface_layer(depth, dx) -> np.ndarray:
+    """The top particle layer: the particles whose cell touches the entry surface."""
+    return np.isfinite(depth) & (depth < dx)
+
+
+def column_at(cell, depth, x, y, dx) -> np.ndarray:
+    """Ids of the reached particles whose lattice cell contains the vertical line through (x, y),
+    from the entry surface down."""
+    col = (np.isfinite(depth) & (np.abs(cell[:, 0] - x) <= 0.5 * dx * _TIE)
+           & (np.abs(cell[:, 1] - y) <= 0.5 * dx * _TIE))
+    idx = np.flatnonzero(col)
+    return idx[np.argsort(depth[idx], kind="stable")]
+
+
+def surface_line(cell, depth, y, dx) -> np.ndarray:
+    """Ids of the top-layer particles on the line y = const, ordered along x."""
+    row = surface_layer(depth, dx) & (np.abs(cell[:, 1] - y) <= 0.5 * dx * _TIE)
+    idx = np.flatnonzero(row)
+    return idx[np.argsort(cell[idx, 0], kind="stable")]
+
+
+class Probes:
+    """The beam axis (the column under the spot, which moves with it) and the surface line y = y0."""
+
+    def __init__(self, scene, cell, depth, dx):
+        self.scene, self.cell, self.depth, self.dx = scene, cell, depth, dx
+        self.surface = surface_line(cell, depth, scene.path.y0, dx)
+
+    def axis(self, t) -> np.ndarray:
+        cx, cy = self.scene.path.centre(t)
+        return column_at(self.cell, self.depth, float(cx), cy, self.dx)
+
+    def rows(self, t, tau, T, x) -> list:
+        """CSV rows: tau, t, line, x, y, z, depth, T."""
+        out = []
+        for line, idx in (("axis", self.axis(t)), ("surface", self.surface)):
+            for i in idx:
+                out.append((tau, t, line, x[i, 0], x[i, 1], x[i, 2], self.depth[i], T[i]))
+        return out

@@ -1,0 +1,157 @@
+"""Set-up, the first of a run's four steps (set-up, march, observers, summary):
+scene -> particles -> partition -> problem (effects, operator) -> stability bound -> time step -> stepper.
+
+``set_up`` is what every run and the performance benchmark's worker call, so a benchmark times
+exactly the solver's own set-up.  It also gathers, on rank 0, the views of the particles that the
+observers and the outputs need (positions, cells, beam-entry depth, surface flags), in id order.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from .errors import SceneError
+from .geometry import build_particles
+from .partition import make_layout
+from .problem import build_problem
+from .stability import stability_bound
+from .stepping import Stepper, auto_time_step, is_explicit
+
+BOUNDARY_RULE = {"euler": "left", "beuler": "right"}     # the audit's quadrature of the wall flux
+
+
+@dataclass
+class RankZeroViews:
+    """Per-particle arrays of the solid particles in id order, on rank 0 only (None elsewhere)."""
+    x: np.ndarray          # (n_solid, 3)
+    cell: np.ndarray       # (n_solid, 3) undisturbed lattice cell centres
+    depth: np.ndarray      # (n_solid,) beam-entry depth, NaN where the beam does not reach
+    surface: np.ndarray    # (n_solid,) Marrone surface flag (False without detection)
+    normal: np.ndarray     # (n_solid, 3)
+
+
+@dataclass
+class Simulation:
+    scene: object
+    comm: object
+    particles: object
+    layout: object
+    problem: object
+    heat_capacity: PETSc.Vec     # m c per row, J/K
+    bound: object                # stability.StabilityBound
+    ts_type: str
+    dt: float
+    stepper: Stepper
+    wall_temperature: float
+    timings: dict                # set-up phases, s (max over ranks)
+    views: RankZeroViews | None
+
+    @property
+    def explicit(self) -> bool:
+        return is_explicit(self.ts_type)
+
+
+def gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
+    """Gather per-row arrays (owned particles, row order) to rank 0 in particle-id order."""
+    parts = comm.gather((layout.owned, local), root=0)
+    if comm.rank != 0:
+        return None
+    out = np.full((n_total,) + local.shape[1:], fill, dtype=local.dtype)
+    for ids, vals in parts:
+        out[ids] = vals
+    return out
+
+
+def time_step(scene, ts_type, bound, allow_unstable=False) -> float:
+    """The scene's run.dt ("auto": stepping.auto_time_step), or -ts_time_step; an explicit step above
+    the stability limit is refused unless allowed."""
+    dt = scene.run.dt
+    if dt == "auto":
+        spot = 0.1 * scene.laser.w0 / scene.velocity if scene.has_laser and scene.velocity > 0 else None
+        dt = auto_time_step(ts_type, bound.dt_stable, scene.time_of_tau(1.0), spot)
+    opts = PETSc.Options()
+    if opts.hasName("ts_time_step"):
+        dt = opts.getReal("ts_time_step")
+    if is_explicit(ts_type) and dt > bound.dt_stable and not allow_unstable:
+        raise SceneError(f"run.dt: {dt:.4g} s exceeds the explicit stability limit dt_stable = "
+                         f"{bound.dt_stable:.4g} s of this operator; use a smaller dt, run.dt = \"auto\", "
+                         "an implicit -ts_type (beuler, bdf, cn), or --allow-unstable")
+    return min(dt, scene.end_time)
+
+
+def make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, *, progress=None, should_stop=None):
+    """The Stepper for a problem: its terms, the wall audit, and the temperature guard."""
+    walls = problem.get("walls")
+    wall_coupling = None
+    if walls is not None:
+        wall_coupling = heat_capacity.duplicate()
+        wall_coupling.setArray(problem.operator.wall_diag)
+    t_wall = walls.temperature if walls is not None else 0.0
+    cap = heat_capacity.getArray(readonly=True)
+    min_cap = comm.allreduce(float(cap.min()) if cap.size else math.inf, op=MPI.MIN)
+
+    def temperature_bound(state):
+        """max T <= |T_wall| + 2 E_in / min(m c): no particle can hold more than all the energy in."""
+        energy_in = (state.deposited_J + max(0.0, -state.boundary_J)
+                     + sum(max(0.0, e) for e in state.terms_J.values()))
+        return abs(t_wall) + 2.0 * energy_in / min_cap + 1e-12
+
+    return Stepper(comm=comm, mat=problem.operator.mat, heat_capacity=heat_capacity, terms=problem.terms,
+                   wall_coupling=wall_coupling, wall_temperature=t_wall, ts_type=ts_type, dt=dt,
+                   explicit_scaled=is_explicit(ts_type), temperature_bound=temperature_bound,
+                   progress=progress, boundary_rule=BOUNDARY_RULE.get(ts_type, "trapezoid"),
+                   should_stop=should_stop)
+
+
+def rank_zero_views(comm, particles, layout, problem) -> RankZeroViews | None:
+    n_solid, n_local = particles.n_solid, layout.n_local
+    entry, found = problem.get("entry"), problem.get("surface")
+    depth = entry.depth if entry is not None else np.full(n_local, np.nan)
+    flags = found.flag_rows if found is not None else np.zeros(n_local, dtype=bool)
+    normals = found.normal_rows if found is not None else np.zeros((n_local, 3))
+    depth_all = gather_rows(comm, layout, depth, n_solid, fill=np.nan)
+    flag_all = gather_rows(comm, layout, flags, n_solid, fill=False)
+    normal_all = gather_rows(comm, layout, normals, n_solid)
+    if comm.rank != 0:
+        return None
+    return RankZeroViews(x=particles.x[:n_solid], cell=particles.cell[:n_solid], depth=depth_all,
+                         surface=flag_all, normal=normal_all)
+
+
+def set_up(scene, *, ts_type, comm, allow_unstable=False, progress=None, should_stop=None) -> Simulation:
+    comm.Barrier()
+    clock = [time.perf_counter()]
+
+    def lap():
+        clock.append(time.perf_counter())
+        return clock[-1] - clock[-2]
+    particles = build_particles(scene)
+    t_particles = lap()
+    layout = make_layout(particles, comm.size, comm.rank)
+    t_partition = lap()
+    problem = build_problem(scene, particles, layout, comm, scaled_operator=is_explicit(ts_type))
+    heat_capacity = problem.operator.mat.createVecLeft()
+    heat_capacity.setArray(particles.heat_capacity[layout.owned])
+    t_problem = lap()
+    bound = stability_bound(problem.operator.mat, heat_capacity, scaled=is_explicit(ts_type),
+                            gershgorin=problem.operator.gershgorin)
+    t_bound = lap()
+    dt = time_step(scene, ts_type, bound, allow_unstable)
+    stepper = make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, progress=progress,
+                           should_stop=should_stop)
+    views = rank_zero_views(comm, particles, layout, problem)
+    local = {"particles": t_particles, "partition": t_partition, "problem": t_problem,
+             "stability_bound": t_bound, "stepper": lap()}
+    timings = {k: comm.allreduce(v, op=MPI.MAX) for k, v in local.items()}
+    timings["setup"] = sum(timings.values())
+    walls = problem.get("walls")
+    return Simulation(scene=scene, comm=comm, particles=particles, layout=layout, problem=problem,
+                      heat_capacity=heat_capacity, bound=bound, ts_type=stepper.ts.getType(), dt=dt,
+                      stepper=stepper, wall_temperature=walls.temperature if walls else 0.0,
+                      timings=timings, views=views)

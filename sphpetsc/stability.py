@@ -1,0 +1,97 @@
+"""The explicit stability limit of the assembled operator: dt_stable = 2 / |lambda_max(M^-1 L)|.
+
+|lambda_max| comes from Lanczos on the distributed matrix (symmetrised as M^-1/2 L M^-1/2, with full
+re-orthogonalisation), plus the Ritz value's residual bound so the limit does not over-promise, and
+capped by the Gershgorin bound (always safe, usually pessimistic) taken from the rows as they are
+assembled (petsc_operator.py), so the matrix is never read back.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+@dataclass(frozen=True)
+class StabilityBound:
+    dt_stable: float            # 2 / |lambda_max| from Lanczos, with its residual bound
+    dt_gershgorin: float        # 2 / (Gershgorin bound): always safe, usually pessimistic
+    lambda_max: float           # Ritz estimate of |lambda_max| of M^-1 L
+
+
+def gershgorin_local(indptr, data, heat_capacity=None, chunk=65536) -> float:
+    """max over this rank's rows of sum_b |A_ab| (rows divided by heat_capacity when given), in
+    chunks so no nnz-sized temporary is made."""
+    best = 0.0
+    for a in range(0, indptr.size - 1, chunk):
+        b = min(a + chunk, indptr.size - 1)
+        seg = np.abs(data[indptr[a]:indptr[b]])
+        sums = np.add.reduceat(seg, indptr[a:b] - indptr[a]) if seg.size else np.zeros(b - a)
+        sums[np.diff(indptr[a:b + 1]) == 0] = 0.0
+        if heat_capacity is not None:
+            sums = sums / heat_capacity[a:b]
+        if sums.size:
+            best = max(best, float(sums.max()))
+    return best
+
+
+def stability_bound(mat: PETSc.Mat, heat_capacity: PETSc.Vec, *, scaled: bool, iterations: int = 40,
+                    seed: int = 12345, gershgorin: float | None = None) -> StabilityBound:
+    """|lambda_max| of M^-1 L by Lanczos on the symmetric B = M^-1/2 L M^-1/2.
+
+    ``mat`` is A = M^-1 L when ``scaled`` (B x = M^1/2 A M^-1/2 x) or L itself.  The returned
+    dt_stable uses the Ritz value plus its residual bound, so it does not over-promise."""
+    sqrt_m = heat_capacity.copy()
+    sqrt_m.sqrtabs()
+    inv_sqrt_m = sqrt_m.copy()
+    inv_sqrt_m.reciprocal()
+    pre, post = (inv_sqrt_m, sqrt_m) if scaled else (inv_sqrt_m, inv_sqrt_m)
+    tmp, y = mat.createVecs()
+
+    def apply(x, out):
+        tmp.pointwiseMult(pre, x)
+        mat.mult(tmp, out)
+        out.pointwiseMult(out, post)
+
+    comm = mat.getComm().tompi4py()
+    if gershgorin is None:
+        ia, ja, va = mat.getValuesCSR()             # a full copy: pass ``gershgorin`` to avoid it
+        gershgorin = gershgorin_local(ia, va, None if scaled else heat_capacity.getArray(readonly=True))
+    gersh = comm.allreduce(gershgorin, op=MPI.MAX)
+
+    n = mat.getSize()[0]
+    rng = np.random.default_rng(seed)
+    start, end = mat.getOwnershipRange()
+    v = y.duplicate()
+    v.setArray(rng.standard_normal(n)[start:end])
+    v.scale(1.0 / v.norm())
+    basis, alphas, betas = [v], [], []
+    w = y.duplicate()
+    for it in range(min(iterations, n)):
+        apply(basis[-1], w)
+        a = w.dot(basis[-1])
+        alphas.append(a)
+        for _ in range(2):                    # full (classical Gram-Schmidt) re-orthogonalisation,
+            coeffs = w.mDot(basis)            # twice ("twice is enough": one pass loses
+            w.maxpy(-np.asarray(coeffs), basis)   # orthogonality geometrically here)
+        beta = w.norm()
+        if beta < 1e-14 * abs(a) or it == min(iterations, n) - 1:
+            betas.append(beta)
+            break
+        betas.append(beta)
+        nxt = w.copy()
+        nxt.scale(1.0 / beta)
+        basis.append(nxt)
+    k = len(alphas)
+    tri = np.diag(alphas) + np.diag(betas[:k - 1], 1) + np.diag(betas[:k - 1], -1)
+    evals, evecs = np.linalg.eigh(tri)
+    idx = int(np.argmax(np.abs(evals)))
+    ritz = abs(evals[idx])
+    resid = abs(betas[k - 1] * evecs[-1, idx])
+    lam = min(ritz + resid, gersh) if gersh > 0 else ritz + resid
+    dt_stable = 2.0 / lam if lam > 0 else math.inf
+    return StabilityBound(dt_stable=dt_stable, dt_gershgorin=2.0 / gersh if gersh > 0 else math.inf,
+                          lambda_max=ritz)
