@@ -40,15 +40,20 @@ class Observer:
 
 class MaximumPrinciple(Observer):
     """The discrete maximum principle: no temperature below the initial minimum (T = 0, walls at
-    T_wall).  Checked at the output times; the first violation is reported with a hint."""
+    T_wall).  Checked at the output times: the lowest (min T - floor) / max T seen is reported, and the
+    first violation beyond round-off (1e-9 of max T) is a warning with a hint."""
 
     def __init__(self, t_floor, ts_type, dt, say):
         self.floor, self.ts_type, self.dt, self.say = t_floor, ts_type, dt, say
         self.violation, self.warnings = None, []
+        self.lowest = {"min_over_max": float("inf")}
 
     def on_output(self, out):
         tmax, tmin = float(out.T.max()), float(out.T.min())
-        if self.violation is None and tmin < self.floor - 1e-9 * max(abs(tmax), 1e-300):
+        relative = (tmin - self.floor) / max(abs(tmax), 1e-300)
+        if relative < self.lowest["min_over_max"]:
+            self.lowest = {"min_over_max": relative, "min_T": tmin, "tau": out.tau}
+        if self.violation is None and relative < -1e-9:
             self.violation = {"tau": out.tau, "min_T": tmin, "max_T": tmax}
             msg = (f"discrete maximum principle violated at tau {out.tau:g}: min T = {tmin:.4g} K below "
                    f"the initial minimum {self.floor:g} K ({self.ts_type}, dt {self.dt:.3g} s); an "
@@ -58,7 +63,8 @@ class MaximumPrinciple(Observer):
         return f"Tmax {tmax:.5g} K"
 
     def summary(self):
-        return {"maximum_principle": {"violated": self.violation is not None, **(self.violation or {})},
+        return {"maximum_principle": {"violated": self.violation is not None, **(self.violation or {}),
+                                      "lowest": self.lowest},
                 "warnings": self.warnings}
 
 

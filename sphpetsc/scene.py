@@ -438,13 +438,17 @@ def _apply_override(doc: dict, key: str, value: Any) -> None:
     target[name] = value
 
 
-# The defaults of sph.method = "accurate" (measured: README "Accuracy", benchmarks/results/
-# defaults.md): h_ratio 1.5, the surface treatment that makes the Laplacian consistent at the free
-# surface (mirror ghosts on a declared flat body, tangent-plane ghosts on a detected curved one),
-# and the Laplacian by shape.  "paper": the paper's plain SPH.
+# The defaults of sph.method = "accurate", measured on every built-in case (benchmarks/results/
+# defaults.md, python -m benchmarks.accuracy.defaults): h_ratio 1.5 (a fifth of h 2.5's neighbours,
+# and more accurate), the surface treatment that makes the Laplacian consistent at the free surface
+# (mirror ghosts on a declared flat body, tangent-plane ghosts on a detected curved one), and the
+# fourth-order Laplacian on the cuboids (3.2 -> 1.15 % at 31 per side; its undershoot, the price of
+# its negative weights, stays below 1.1e-11 of max T on every built-in case) but not on the
+# hemisphere, where it moves the beam centre away from the FEM reference (-0.5 -> -5.7 %).
+# "paper": the paper's plain SPH.
 METHOD_DEFAULTS = {
     "paper": {"cuboid": (2.5, "none", "standard"), "hemisphere": (2.5, "none", "standard")},
-    "accurate": {"cuboid": (1.5, "mirror", "standard"), "hemisphere": (1.5, "corrected", "standard")},
+    "accurate": {"cuboid": (1.5, "mirror", "fourth_order"), "hemisphere": (1.5, "corrected", "standard")},
 }
 
 

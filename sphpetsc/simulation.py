@@ -20,8 +20,9 @@ from .errors import SceneError
 from .geometry import build_particles
 from .partition import make_layout
 from .problem import build_problem
-from .stability import stability_bound
+from .stability import stability_bound, with_rate
 from .stepping import Stepper, auto_time_step, is_explicit
+from .terms import StateTerm
 
 BOUNDARY_RULE = {"euler": "left", "beuler": "right"}     # the audit's quadrature of the wall flux
 
@@ -66,6 +67,12 @@ def gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
     for ids, vals in parts:
         out[ids] = vals
     return out
+
+
+def state_term_rate(problem, heat_capacity, comm) -> float:
+    """The largest rate [1/s] the state terms add to the operator's diagonal, over all ranks."""
+    local = sum(term.rate_bound(heat_capacity) for term in problem.terms if isinstance(term, StateTerm))
+    return comm.allreduce(local, op=MPI.MAX)
 
 
 def time_step(scene, ts_type, bound, allow_unstable=False) -> float:
@@ -141,6 +148,7 @@ def set_up(scene, *, ts_type, comm, allow_unstable=False, progress=None, should_
     t_problem = lap()
     bound = stability_bound(problem.operator.mat, heat_capacity, scaled=is_explicit(ts_type),
                             gershgorin=problem.operator.gershgorin)
+    bound = with_rate(bound, state_term_rate(problem, particles.heat_capacity[layout.owned], comm))
     t_bound = lap()
     dt = time_step(scene, ts_type, bound, allow_unstable)
     stepper = make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, progress=progress,

@@ -56,9 +56,7 @@ def observers_for(sim, out_dir, write_fields, keep, say) -> list:
 
 
 def start_warnings(scene) -> list:
-    if scene.sph.laplacian == "fourth_order":
-        return ["sph.laplacian = 'fourth_order' has negative off-diagonal weights: no discrete maximum "
-                "principle is promised (small undershoots near steep fronts are possible)"]
+    """Nothing is promised that the scene's choices cannot keep."""
     return []
 
 

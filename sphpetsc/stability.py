@@ -95,3 +95,14 @@ def stability_bound(mat: PETSc.Mat, heat_capacity: PETSc.Vec, *, scaled: bool, i
     dt_stable = 2.0 / lam if lam > 0 else math.inf
     return StabilityBound(dt_stable=dt_stable, dt_gershgorin=2.0 / gersh if gersh > 0 else math.inf,
                           lambda_max=ritz)
+
+
+def with_rate(bound: StabilityBound, rate: float) -> StabilityBound:
+    """The limit when diagonal terms of at most ``rate`` [1/s] are added to M^-1 L (the state terms'
+    Jacobians): |lambda_max| grows by at most ``rate`` (Weyl's inequality, symmetric M^-1/2 L M^-1/2
+    plus a diagonal), so 2 / (2/dt + rate) stays a bound."""
+    if rate <= 0:
+        return bound
+    lam = 2.0 / bound.dt_stable + rate
+    return StabilityBound(dt_stable=2.0 / lam, dt_gershgorin=2.0 / (2.0 / bound.dt_gershgorin + rate),
+                          lambda_max=bound.lambda_max + rate)

@@ -39,3 +39,7 @@ class StateTerm(Protocol):
 
     def power(self, t: float, T: np.ndarray) -> float:
         """This rank's total power [W] at temperature T (positive: into the body)."""
+
+    def rate_bound(self, heat_capacity: np.ndarray) -> float:
+        """An upper bound of |d(power_a)/dT_a| / (m_a c_a) over this rank's rows [1/s]: what the term
+        adds to the explicit stability limit's |lambda_max| (stability.with_rate)."""

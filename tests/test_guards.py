@@ -52,6 +52,10 @@ def test_sigterm_leaves_only_complete_files(tmp_path):
     summary = json.loads((out / "summary.json").read_text())      # complete, parseable
     assert summary["failure"]["cause"] == "interrupted"
     assert summary["end_tau"] < 40
+    # the message reports where the run really stopped (it once named the next output time)
+    fail = summary["failure"]
+    assert fail["step"] == summary["steps"] and fail["time_s"] == summary["end_time"]
+    assert f"at step {fail['step']}, t = {fail['time_s']:.6g} s" in stdout + stderr
 
 
 @pytest.mark.stability

@@ -19,14 +19,15 @@ def test_neumann_energy_audit_500_steps(tmp_path):
     assert e["relative_imbalance"] < 1e-10
     assert e["deposited_vs_absorbed"] < 1e-10
     assert e["boundary_J"] == 0.0
-    assert summary["effects"] == ["conduction+mirror", "depth_plane", "laser_static"]
+    assert summary["effects"] == ["conduction+mirror+fourth_order", "depth_plane", "laser_static"]
     for name in ("fields.pvd", "probes.csv", "fields_0000.vtu"):
         assert (out / name).exists()
 
 
 def test_dirichlet_run_summary_and_files(tmp_path):
     out = tmp_path / "d"
-    run_cli(["run", "static-cuboid", *SMALL, "--set", "run.end_tau=0.4", "--out", out], check=0)
+    run_cli(["run", "static-cuboid", *SMALL, "--set", "run.end_tau=0.4", "--set", "sph.laplacian='standard'",
+             "--out", out], check=0)
     summary, final = read_run(out)
     for key in ("case", "ranks", "particles", "wall_particles", "steps", "dt", "dt_stable", "ts_type",
                 "effects", "timings_s", "energy", "error_vs_analytic"):

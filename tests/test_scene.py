@@ -15,7 +15,7 @@ def test_builtin_cases_load_with_paper_data():
 
 
 @pytest.mark.parametrize("case,method,expected", [
-    ("static-cuboid", "accurate", (1.5, "mirror")), ("hemisphere", "accurate", (1.5, "corrected")),
+    ("static-cuboid", "accurate", (1.5, "mirror", "fourth_order")), ("hemisphere", "accurate", (1.5, "corrected", "standard")),
     ("static-cuboid", "paper", (2.5, "none", "standard")), ("hemisphere", "paper", (2.5, "none", "standard"))])
 def test_method_chooses_the_sph_defaults(case, method, expected):
     """sph.method picks h_ratio, surface treatment and Laplacian; explicit keys win over it."""

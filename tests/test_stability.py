@@ -15,7 +15,9 @@ from sphpetsc.surface import detect
 from sphpetsc.treatments import MirrorPlanes, NoTreatment, TangentPlanes
 
 pytestmark = pytest.mark.stability
-TINY = ["--set", "particles.per_side=11", "--no-fields", "--quiet"]
+# The suite tests the M-matrix promise (no undershoot, monotone histories): the standard Laplacian.
+# The default fourth-order one has negative weights (its undershoots: test_defaults.py).
+TINY = ["--set", "particles.per_side=11", "--set", "sph.laplacian='standard'", "--no-fields", "--quiet"]
 
 
 def _dt_stable(tmp_path, extra=()):

@@ -1,15 +1,16 @@
-"""The effects a scene can call for (base.py says what an effect is).  The problem builder orders
-them by what they need and provide; this tuple is where an effect is registered."""
+"""The effects a scene can call for (base.py says what an effect is).  Each module below holds one
+effect, which registers itself when imported; the problem builder orders them by what they need and
+provide (registration order among independent ones).  Registering an effect: one import line."""
 
-from .base import BuildContext, Effect
-from .detected_depth import DetectedDepth
-from .heat_conduction import Conduction
-from .laser_source import LaserSource
-from .plane_depth import PlaneDepth
-from .surface_detection import SurfaceDetection, SurfaceSet
-from .walls import DirichletWalls
+from . import surface_detection  # noqa: F401  (each import registers its effect)
+from . import heat_conduction  # noqa: F401
+from . import walls  # noqa: F401
+from . import plane_depth  # noqa: F401
+from . import detected_depth  # noqa: F401
+from . import laser_source  # noqa: F401
+from .base import REGISTERED, BuildContext, Effect
 
-EFFECTS = (SurfaceDetection, Conduction, DirichletWalls, PlaneDepth, DetectedDepth, LaserSource)
+EFFECTS = tuple(REGISTERED)
 
 
 def effect_tables() -> dict:
@@ -17,4 +18,4 @@ def effect_tables() -> dict:
     return {e.table: e.schema for e in EFFECTS if e.table}
 
 
-__all__ = ["EFFECTS", "BuildContext", "Effect", "SurfaceSet", "effect_tables"]
+__all__ = ["EFFECTS", "BuildContext", "Effect", "effect_tables"]

@@ -11,6 +11,9 @@ An effect is one piece of physics or geometry a scene may call for.  It says
 * how to build its products from the ones it needs (``build(ctx)`` returns {name: value} for
   exactly the names it provides).
 
+Adding an effect: write its module here (one class) and add one line to effects/__init__.py that
+imports the module; the class registers itself.
+
 The problem builder (sphpetsc/problem.py) runs the active effects in dependency order and checks
 every need against what the others provide; an effect reads only what it declared
 (``ctx[name]`` refuses anything else), so the data flow between effects is written down.
@@ -21,10 +24,20 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 
+REGISTERED = []     # the effect classes, in the order their modules are imported by effects/__init__.py
+
+
 class Effect:
     name = "effect"
     table: str | None = None
     schema: dict = {}
+
+    def __init_subclass__(cls, **kwargs):
+        """An effect of this package registers itself when its module is imported (one line in
+        effects/__init__.py); effect classes elsewhere (a test's, a user's) do not."""
+        super().__init_subclass__(**kwargs)
+        if cls.__module__.startswith(__package__ + "."):
+            REGISTERED.append(cls)
 
     @staticmethod
     def active(scene) -> bool:
