@@ -10,7 +10,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from sphpetsc.study import MPIEXEC, run_command  # noqa: F401  (MPIEXEC: for the other benchmarks)
+# one definition of a sub-run's command line (and of the mpiexec that matches the solver's MPI),
+# shared with the accuracy-cost study; crosscheck.subruns imports no PETSc
+from crosscheck.subruns import MPIEXEC, run_command  # noqa: F401  (MPIEXEC: for the other benchmarks)
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).resolve().parent / "results"

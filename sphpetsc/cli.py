@@ -20,7 +20,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import solver
-from .cli_args import split_petsc_args
+from .cli_args import command_line, usage_exit
 from .errors import SceneError
 from .scene import builtin_cases, load_scene
 from .stepping import known_ts_types
@@ -134,12 +134,9 @@ def cmd_run(args) -> int:
 def main(argv=None, petsc_args=None) -> int:
     """``argv``: our arguments (with ``petsc_args`` already given to PETSc), or a whole command
     line when called without them."""
-    if petsc_args is None:
-        argv, petsc_args = split_petsc_args(list(sys.argv[1:] if argv is None else argv))
-    ours = list(argv)
-    if not ours or ours[0] in ("-h", "--help", "help"):
-        print(USAGE)
-        return 0 if ours else 2
+    ours, petsc_args = command_line(argv, petsc_args)
+    if (code := usage_exit(ours, USAGE)) is not None:
+        return code
     command = ours[0]
     try:
         if command == "cases":

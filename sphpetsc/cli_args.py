@@ -3,6 +3,8 @@ happen before PETSc is initialised, so that its options database sees the comman
 
 from __future__ import annotations
 
+import sys
+
 
 def _is_number(text: str) -> bool:
     try:
@@ -28,3 +30,19 @@ def split_petsc_args(argv):
             ours.append(a)
         i += 1
     return ours, petsc
+
+
+def command_line(argv=None, petsc_args=None) -> tuple:
+    """(ours, PETSc's): ``argv`` as given when ``petsc_args`` were already split off (and handed to
+    petsc4py.init), else both split from ``argv`` (default sys.argv[1:])."""
+    if petsc_args is None:
+        argv, petsc_args = split_petsc_args(list(sys.argv[1:] if argv is None else argv))
+    return list(argv), list(petsc_args)
+
+
+def usage_exit(ours, usage) -> int | None:
+    """Print the usage and return the exit code when no command or help is asked for, else None."""
+    if ours and ours[0] not in ("-h", "--help", "help"):
+        return None
+    print(usage)
+    return 0 if ours else 2

@@ -47,9 +47,8 @@ class Particles:
 
 
 def _cuboid_cells(scene):
-    """Integer cell indices (i, j, k) of the solid cuboid or base, and the centre function."""
+    """Integer cell indices (i, j, k) of the solid cuboid or base."""
     nx, ny, nz = scene.lattice_shape
-    dx = scene.dx
     i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
     return np.column_stack([i.ravel(), j.ravel(), k.ravel()])
 

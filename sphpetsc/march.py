@@ -122,7 +122,7 @@ def _hint(sim) -> str:
 def march(sim, observers, *, say, interrupted, force=False, limit_s=WORK_LIMIT_S, progress=None) -> MarchResult:
     """Step through the output times; observers see each on rank 0.  A guard or failed step ends
     the march with the failure (the last good state is kept by the stepper)."""
-    scene, comm, stepper = sim.scene, sim.comm, sim.stepper
+    scene, stepper = sim.scene, sim.stepper
     T = sim.heat_capacity.duplicate()
     T.set(0.0)
     stepper.start(T)

@@ -17,10 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import output, reference  # noqa: E402
-from .probes import Probes, column_at  # noqa: E402
-
-XI_COLUMNS = (0.0, 0.78, 1.57)       # the paper's depth-profile positions, in w0 from the spot
-
+from .probes import Probes, column_at, depth_columns  # noqa: E402
 
 def save_figure(fig, path) -> str:
     output.atomic(path, lambda p: fig.savefig(p, dpi=120, bbox_inches="tight", format="png"))
@@ -58,13 +55,9 @@ def _surface_profile(out_dir, scene, views, dx, snapshots, with_ref):
 
 def _depth_profiles(out_dir, scene, views, dx, snapshots, with_ref):
     tau, t, T = snapshots[-1]
-    cx, cy = scene.path.centre(t)
-    w0, alpha = scene.laser.w0, scene.laser.alpha
+    alpha = scene.laser.alpha
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for xi in XI_COLUMNS:
-        col = column_at(views.cell, views.depth, float(cx) + xi * w0, cy, dx)
-        if col.size == 0:
-            continue
+    for xi, col in depth_columns(scene, views.cell, views.depth, dx, t):
         zeta = alpha * views.depth[col]
         line, = ax.plot(zeta, T[col], "o", ms=3, label=f"SPH xi={xi:g}")
         if with_ref:

@@ -30,6 +30,17 @@ def surface_line(cell, depth, y, dx) -> np.ndarray:
     return idx[np.argsort(cell[idx, 0], kind="stable")]
 
 
+XI_COLUMNS = (0.0, 0.78, 1.57)       # the paper's depth-profile positions, in w0 from the spot
+
+
+def depth_columns(scene, cell, depth, dx, t, xis=XI_COLUMNS) -> list:
+    """[(xi, ids)]: the beam columns xi spot radii ahead of the spot centre at time t (paper figs.
+    6-7), those the lattice has, each from the surface down."""
+    cx, cy = scene.path.centre(t)
+    cols = [(xi, column_at(cell, depth, float(cx) + xi * scene.laser.w0, cy, dx)) for xi in xis]
+    return [(xi, col) for xi, col in cols if col.size]
+
+
 class Probes:
     """The beam axis (the column under the spot, which moves with it) and the surface line y = y0."""
 

@@ -1,5 +1,4 @@
 """End-to-end runs through the command line, as a user would type them."""
-import json
 
 import numpy as np
 import pytest

@@ -1,5 +1,4 @@
 """dt_stable of the assembled operator against an independent scipy eigsh."""
-import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla

@@ -1,4 +1,4 @@
-"""SPH against the scikit-fem reference through ``python -m sphpetsc compare``: the beam-centre
+"""SPH against the scikit-fem reference through ``python -m crosscheck compare``: the beam-centre
 difference at tau = 1 and the eq. 10-form differences, for the static cuboid and the hemisphere
 (51-per-side-equivalent spacing: 61 per side on its 12 w0 base), per surface treatment.
 
@@ -9,23 +9,27 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-from ..common import MPIEXEC, ROOT, record
+from ..common import ROOT, record, run_command
 
+
+def _sph(method, h_ratio, treatment, laplacian, *more):
+    """The sph keys, all explicit (the scene defaults may change; the benchmark must not)."""
+    return [f"sph.method='{method}'", f"sph.h_ratio={h_ratio}", f"sph.surface_treatment='{treatment}'",
+            f"sph.laplacian='{laplacian}'", *more]
+
+
+HEMI = "particles.per_side=61"
 RUNS = [
-    ("static-cuboid", "plain (paper defaults)", []),
-    ("static-cuboid", "mirror + fourth_order, h 1.5", ["sph.surface_treatment='mirror'", "sph.laplacian='fourth_order'",
-                                                       "sph.h_ratio=1.5"]),
-    ("hemisphere", "none, h 1.5", ["particles.per_side=61", "sph.h_ratio=1.5"]),
-    ("hemisphere", "corrected, h 1.5", ["particles.per_side=61", "sph.h_ratio=1.5", "sph.surface_treatment='corrected'"]),
-    ("hemisphere", "none + fourth_order, h 1.5", ["particles.per_side=61", "sph.h_ratio=1.5",
-                                                  "sph.laplacian='fourth_order'"]),
-    ("hemisphere", "corrected + fourth_order, h 1.5", ["particles.per_side=61", "sph.h_ratio=1.5",
-                                                       "sph.surface_treatment='corrected'", "sph.laplacian='fourth_order'"]),
+    ("static-cuboid", "plain (the paper's method)", _sph("paper", 2.5, "none", "standard")),
+    ("static-cuboid", "mirror + fourth_order, h 1.5", _sph("accurate", 1.5, "mirror", "fourth_order")),
+    ("hemisphere", "none, h 1.5", _sph("accurate", 1.5, "none", "standard", HEMI)),
+    ("hemisphere", "corrected, h 1.5", _sph("accurate", 1.5, "corrected", "standard", HEMI)),
+    ("hemisphere", "none + fourth_order, h 1.5", _sph("accurate", 1.5, "none", "fourth_order", HEMI)),
+    ("hemisphere", "corrected + fourth_order, h 1.5", _sph("accurate", 1.5, "corrected", "fourth_order", HEMI)),
 ]
 
 
@@ -33,10 +37,7 @@ def main(argv=None):
     res = []
     for case, label, over in RUNS:
         with tempfile.TemporaryDirectory() as tmp:
-            cmd = [str(MPIEXEC), "-n", "2", sys.executable, "-m", "sphpetsc", "compare", case, "--out", tmp, "--quiet",
-                   "--set", "run.end_tau=1"]
-            for o in over:
-                cmd += ["--set", o]
+            cmd = run_command("crosscheck", case, tmp, ["run.end_tau=1", *over], ranks=2, subcommand="compare")
             t0 = time.perf_counter()
             proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
             wall = time.perf_counter() - t0
@@ -51,7 +52,7 @@ def main(argv=None):
                     "sph_vs_analytic": last.get("sph_vs_analytic"), "fem_vs_analytic": last.get("fem_vs_analytic"),
                     "methods": c["methods"]})
         print(f"  {case} {label}: centre diff {last['centre_difference_pct']:+.2f} %, wall {wall:.0f} s", flush=True)
-    lines = ["# SPH vs FEM (P2, default mesh) at tau = 1, `python -m sphpetsc compare` on 2 ranks", "",
+    lines = ["# SPH vs FEM (P2, default mesh) at tau = 1, `python -m crosscheck compare` on 2 ranks", "",
              "| case | SPH settings | particles | FEM dofs | centre SPH [K] | centre FEM [K] | centre diff [%] | "
              "surface diff [%] | SPH vs anl [%] | FEM vs anl [%] | compare wall [s] |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
