@@ -47,6 +47,9 @@ def summarise(sim, marched, observers, warnings, t_total) -> dict:
         "effects": [name for name, _ in problem.effects],
         "effects_s": {name: sec for name, sec in problem.effects},
         "timings_s": timings, "work_estimate": marched.estimate,
+        "solver": {"nonlinear_iterations": sim.stepper.ts.getSNESIterations(),
+                   "linear_iterations": sim.stepper.ts.getKSPIterations(),
+                   "step_rejections": sim.stepper.ts.getStepRejections()},
         "energy": energy_summary(sim), "scene": scene.to_dict(), "warnings": list(warnings),
     }
     for obs in observers:
