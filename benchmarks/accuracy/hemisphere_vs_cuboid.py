@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sphpetsc.probes import column_at
+
 from ..common import MPIEXEC, RESULTS, ROOT, record
 
 
@@ -33,9 +35,8 @@ def _run(case, overrides, ranks):
         sol = ~f["wall"]
         x, d, T = f["x"][sol], f["depth"][sol], f["T"][sol]
         dx = summary["dx"]
-        axis = np.isfinite(d) & (np.hypot(x[:, 0], x[:, 1]) <= 0.5 * dx * 1.0000001)
-        order = np.argsort(d[axis])
-        return summary, d[axis][order], T[axis][order]
+        axis = column_at(x, d, 0.0, 0.0, dx)           # unjittered: positions are the cells
+        return summary, d[axis], T[axis]
 
 
 def main(argv=None):
@@ -43,10 +44,11 @@ def main(argv=None):
     ap.add_argument("--per-side", type=int, default=37, help="hemisphere base particles per side")
     ap.add_argument("--end-tau", type=float, default=1.0)
     ap.add_argument("--ranks", type=int, default=2)
+    ap.add_argument("--method", default="paper", help="sph.method (the recorded figures: the paper's)")
     args = ap.parse_args(argv)
     dx = 1.2e-4 / args.per_side
     cuboid_n = int(round(1e-4 / dx))
-    common = [f"run.end_tau={args.end_tau}", "run.output_every_tau=0.1"]
+    common = [f"run.end_tau={args.end_tau}", "run.output_every_tau=0.1", f"sph.method='{args.method}'"]
     runs = {
         "cuboid w0": ("neumann-cuboid", [f"particles.per_side={cuboid_n}"]),
         "cuboid w(z)": ("neumann-cuboid", [f"particles.per_side={cuboid_n}", "laser.radius='caustic'"]),

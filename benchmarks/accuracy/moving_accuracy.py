@@ -17,9 +17,11 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=[31, 51])
     ap.add_argument("--h", type=float, default=2.5)
     ap.add_argument("--ranks", type=int, default=2)
+    ap.add_argument("--method", default="paper", help="sph.method (the recorded table: the paper's)")
     ap.add_argument("--set", action="append", default=[], help="extra scene overrides")
     args = ap.parse_args(argv)
-    common = ["run.end_tau=1.0", "run.output_every_tau=0.2", f"sph.h_ratio={args.h}", *args.set]
+    common = ["run.end_tau=1.0", "run.output_every_tau=0.2", f"sph.method='{args.method}'", f"sph.h_ratio={args.h}",
+              *args.set]
     res = {}
     for n in args.sizes:
         static = run_case("static-cuboid", [f"particles.per_side={n}", *common], args.ranks)
@@ -31,7 +33,8 @@ def main(argv=None):
             print(f"  {n} per side nu {nu}: {s['error_vs_analytic']['by_tau']}", flush=True)
         res[n] = row
     lines = ["# Moving laser, eq. 10 surface error (%) against the moving analytic solution", "",
-             f"h_ratio {args.h}, dt 5e-7 s, extra settings: {args.set or 'none'}", "",
+             f"sph.method '{args.method}', h_ratio {args.h}, dt 5e-7 s, extra settings: {args.set or 'none'}. "
+             "`python -m benchmarks.accuracy.moving_accuracy`", "",
              "| per side | case | tau 0.2 | tau 1.0 | ratio to static at tau 1.0 |", "|---|---|---|---|---|"]
     for n, row in res.items():
         for key in ("static", "nu=2.5", "nu=7.5", "nu=25"):
@@ -39,7 +42,7 @@ def main(argv=None):
             lines.append(f"| {n} | {key} | {e['0.2']:.2f} | {e['1']:.2f} | {e['1'] / row['static']['1']:.2f} |")
     lines.append("")
     tag = "_".join(s.split("=")[1].strip("'") for s in args.set) if args.set else ""
-    record("moving_accuracy" + (f"_{tag}" if tag else ""), {"h_ratio": args.h, "settings": args.set, "results": res},
+    record("moving_accuracy" + (f"_{tag}" if tag else ""), {"method": args.method, "h_ratio": args.h, "settings": args.set, "results": res},
            "\n".join(lines))
 
 

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import argparse
 
+from sphpetsc import paper
+
 from ..common import record, run_case
 
-PAPER_MAX = {31: (17.1, 2.0), 41: (13.7, 1.8), 51: (11.6, 1.4)}
-PAPER_H = {1.5: (6.2, 1.0), 2.75: (12.9, 1.4)}
+PAPER_MAX = paper.MAX_ERROR_BY_RESOLUTION
+PAPER_H = paper.MAX_ERROR_BY_H_RATIO
 
 
 def main(argv=None):
@@ -25,7 +27,8 @@ def main(argv=None):
     end = "1.0" if args.quick else "4.0"
     sizes = (21, 31) if args.quick else (31, 41, 51)
     hs = (1.5, 2.5) if args.quick else (1.5, 2.0, 2.25, 2.5, 2.75)
-    common = [f"run.end_tau={end}", f"sph.surface_treatment='{args.treatment}'",
+    # the paper's method, with the treatment and Laplacian asked for (the table's columns)
+    common = [f"run.end_tau={end}", "sph.method='paper'", f"sph.surface_treatment='{args.treatment}'",
               f"sph.laplacian='{args.laplacian}'"]
     res = {"resolution": {}, "h_ratio": {}}
     for n in sizes:
@@ -50,15 +53,15 @@ def main(argv=None):
              "", "| per side | particles | max err (tau) | paper max (tau) | err at tau=1 |", "|---|---|---|---|---|"]
     for n, r in res["resolution"].items():
         e, t = argmax(r["by_tau"])
-        paper = PAPER_MAX.get(n)
-        ptxt = f"{paper[0]} ({paper[1]})" if paper else "-"
+        figure = PAPER_MAX.get(n)
+        ptxt = f"{figure[0]} ({figure[1]})" if figure else "-"
         lines.append(f"| {n} | {r['particles']} | {e:.2f} ({t}) | {ptxt} | {r['by_tau'].get('1', float('nan')):.2f} |")
     lines += ["", f"h_ratio sweep at {nh} per side:", "", "| h_ratio | max err (tau) | paper | err at tau=1 |",
               "|---|---|---|---|"]
     for h, r in res["h_ratio"].items():
         e, t = argmax(r["by_tau"])
-        paper = PAPER_H.get(h)
-        ptxt = f"{paper[0]} ({paper[1]})" if paper else "-"
+        figure = PAPER_H.get(h)
+        ptxt = f"{figure[0]} ({figure[1]})" if figure else "-"
         lines.append(f"| {h} | {e:.2f} ({t}) | {ptxt} | {r['by_tau'].get('1', float('nan')):.2f} |")
     lines += ["", "Per-tau values are in the JSON file next to this table.", ""]
     name = ("paper_accuracy" + ("_quick" if args.quick else "")
