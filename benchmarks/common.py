@@ -10,6 +10,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from sphpetsc import output
+
 # one definition of a sub-run's command line (and of the mpiexec that matches the solver's MPI),
 # shared with the accuracy-cost study; crosscheck.subruns imports no PETSc
 from crosscheck.subruns import MPIEXEC, run_command  # noqa: F401  (MPIEXEC: for the other benchmarks)
@@ -33,12 +35,9 @@ def machine() -> dict:
             "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M:%S")}
 
 
-def record(name: str, data: dict, table: str) -> None:
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    data = dict(data, machine=machine())
-    for path, text in ((RESULTS / f"{name}.json", json.dumps(data, indent=2) + "\n"),
-                       (RESULTS / f"{name}.md", table)):
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+def record(name: str, data: dict, table: str, results=RESULTS) -> None:
+    """results/<name>.json and .md, each written atomically (sphpetsc.output)."""
+    results.mkdir(parents=True, exist_ok=True)
+    output.write_json(results / f"{name}.json", dict(data, machine=machine()))
+    output.atomic(results / f"{name}.md", lambda p: p.write_text(table))
     print(table)

@@ -21,10 +21,9 @@ from .geometry import build_particles
 from .partition import make_layout
 from .problem import build_problem
 from .stability import stability_bound, with_rate
-from .stepping import Stepper, auto_time_step, is_explicit
+from .stepping import Stepper, audit_rule, auto_time_step, is_explicit
 from .terms import StateTerm
 
-BOUNDARY_RULE = {"euler": "left", "beuler": "right"}     # the audit's quadrature of the wall flux
 
 
 @dataclass
@@ -112,7 +111,7 @@ def make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, *, progress=N
     return Stepper(comm=comm, mat=problem.operator.mat, heat_capacity=heat_capacity, terms=problem.terms,
                    wall_coupling=wall_coupling, wall_temperature=t_wall, ts_type=ts_type, dt=dt,
                    explicit_scaled=is_explicit(ts_type), temperature_bound=temperature_bound,
-                   progress=progress, boundary_rule=BOUNDARY_RULE.get(ts_type, "trapezoid"),
+                   progress=progress, boundary_rule=audit_rule(ts_type),
                    should_stop=should_stop)
 
 

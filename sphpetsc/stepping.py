@@ -44,6 +44,13 @@ def is_explicit(ts_type: str) -> bool:
 
 
 FIRST_ORDER_TYPES = ("euler", "beuler")
+# The energy audit integrates the wall flux and the state terms' power over each step with the
+# scheme's own rule where it has one (exact for euler and beuler), else the trapezoid rule.
+AUDIT_RULE = {"euler": "left", "beuler": "right"}
+
+
+def audit_rule(ts_type: str) -> str:
+    return AUDIT_RULE.get(ts_type, "trapezoid")
 AUTO_STEP_TAU = {1: 0.01, 2: 0.05}     # accuracy cap of run.dt = "auto", in units of tau
 
 
