@@ -1,14 +1,18 @@
-"""The performance suite's quick mode (issue 7) as a user runs it: ``python -m benchmarks --quick``.
+"""The performance suite's quick mode (issues 7 and 11) as a user runs it: ``python -m benchmarks --quick``.
 
-It must exit 0 (its own regression guard: the explicit step within 3 times its memory-bandwidth
-bound, TS temperatures equal to a plain scipy loop's and, when PySPH is installed, to PySPH's)
-and write every figure.  Results go to a temporary folder, not into the repository."""
+It must exit 0 (its own regression guard: the explicit step within GUARD_RATIO times its
+memory-bandwidth bound, no measured kernel faster than its bound, TS temperatures equal to a
+plain scipy loop's and, when PySPH is installed, to PySPH's) and write every figure, with the
+bound's byte counts and the kernel that defines it.  Results go to a temporary folder, not into
+the repository.  The first tests check the bound's pieces on their own, in a second or so."""
 
 import json
 import os
 import subprocess
 import sys
 from pathlib import Path
+
+from benchmarks.performance import bandwidth, suite
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -17,6 +21,48 @@ def _median(s):
     assert set(s) >= {"median", "min", "max"}, s
     assert s["min"] <= s["median"] <= s["max"], s
     return s["median"]
+
+
+def test_c_kernels_count_every_byte():
+    k = bandwidth.CKernels(4e6)
+    wa = k.build_info["write_allocate_counted"]
+    assert wa == (not k.build_info["streaming_stores_in_assembly"])
+    n = k.n
+    assert k.bytes("c_sum") == 8 * n
+    assert k.bytes("c_dot") == 16 * (n // 2)
+    assert k.bytes("c_sum4") == 32 * (n // 4)
+    assert k.bytes("c_copy") == (24 if wa else 16) * (n // 2)
+    assert k.bytes("c_triad") == (32 if wa else 24) * (n // 3)
+    for name in bandwidth.C_KERNELS:
+        assert k.run(name) > 0
+    assert set(bandwidth.C_KERNELS) <= set(bandwidth.KERNELS)
+    assert k.read_bytes("c_sum") == 8 * n and k.read_bytes("c_copy") == (16 if wa else 8) * (n // 2)
+    # the assembly scan that decides whether the write-allocate is counted
+    assert bandwidth.STREAMING_STORE.search("\tvmovntpd %zmm0, (%rdi)")
+    assert bandwidth.STREAMING_STORE.search("\tcall\tmemcpy@PLT")
+    assert not bandwidth.STREAMING_STORE.search("\tvmovupd %ymm0, (%rdi,%rax)")
+
+
+def _rates(gbps):
+    return [{"total": {"c_sum": g, "c_copy": 0.5 * g}, "read": {"c_sum": g, "c_copy": g / 3}} for g in gbps]
+
+
+def _case(ts_times, nbytes, gbps):
+    bw = suite.kernel_rounds(_rates(gbps))
+    vb = suite.versus_bound(ts_times, nbytes, bw)
+    return {"moving_source": False, "vs_bound": {"ts_step_s": vb},
+            "agreement": {"ts_vs_scipy_max_rel_diff": 0.0}}
+
+
+def test_a_kernel_faster_than_its_bound_fails_the_suite():
+    bw = suite.kernel_rounds(_rates([10.0, 12.0]))
+    assert bw["defining_kernel"] == "c_sum" and bw["best_GBps"] == 12.0 and bw["read"]["defining_kernel"] == "c_sum"
+    slow = _case([2.0, 2.2], 10e9, [10.0, 12.0])["vs_bound"]["ts_step_s"]
+    assert slow["bound_s"] == 10e9 / 11e9 and not slow["beats_bound"] and slow["best_ratio"] == 2.0 / (10 / 12)
+    for quick in (True, False):
+        res = {"step_vs_bound": {"x": _case([0.5, 0.9], 10e9, [10.0, 12.0])}, "pysph": {}, "elapsed_s": 1.0}
+        bound = [t for t in suite.targets(res, quick) if t["kind"] == "bound"]
+        assert bound and not bound[0]["met"], bound        # 0.5 s < 10 GB / 12 GB/s
 
 
 def test_quick_benchmarks(tmp_path):
@@ -29,17 +75,46 @@ def test_quick_benchmarks(tmp_path):
     assert data["mode"] == "quick"
 
     bw = data["bandwidth"]
-    assert _median(bw["one_process_GBps"]) > 0.1
-    assert _median(bw["two_processes_GBps"]) > 0.1
+    above_cache = [e for e in bw["sizes"].values() if e["1_process"]["ws_bytes_total"] > 1e9]
+    assert above_cache
+    for entry in bw["sizes"].values():
+        for procs in ("1_process", "2_processes"):
+            e = entry[procs]
+            assert set(e["kernels_GBps"]) == set(bandwidth.KERNELS)
+            assert e["defining_kernel"] == max(e["kernels_GBps"], key=lambda k: e["kernels_GBps"][k]["median"])
+            assert _median(e["GBps"]) > 0.1
 
     (case,) = data["step_vs_bound"].values()
     assert case["nnz"] > case["rows"] > 1000
-    assert case["matmult_bytes"] == 12 * case["nnz"] + 4 * (case["rows"] + 1) + 16 * case["rows"]
-    assert case["bound_s"] > 0
-    for key in ("ts_step_s", "mult_s", "scipy_step_s", "triad_GBps"):
+    tr = case["traffic"]
+    terms, ib, sb = tr["total"]["matmult_terms"], tr["index_bytes"], tr["scalar_bytes"]
+    assert terms["entries"] == (sb + ib) * case["nnz"]
+    assert terms["row_offsets"] == ib * (case["rows"] + 1)
+    assert terms["x_read"] == sb * case["rows"] and terms["y_write_and_allocate"] == 2 * sb * case["rows"]
+    assert case["matmult_bytes"] == sum(terms.values())
+    assert tr["step_events_per_step"]["MatMult"] == 1 and not tr["uncounted_events"]
+    assert case["ts_step_bytes"] > case["matmult_bytes"]
+    assert tr["total"]["matmult_read_bytes"] == case["matmult_bytes"] - sb * case["rows"]
+    assert case["bandwidth"]["defining_kernel"] in bandwidth.KERNELS
+    for key in ("ts_step_s", "mult_s", "scipy_step_s"):
         assert _median(case[key]) > 0
-    assert case["ts_step_over_bound"]["median_ratio"] <= 3.0
+    assert case["vs_bound"]["ts_step_s"]["bytes"] == case["ts_step_bytes"]
+    assert case["vs_bound"]["mult_s"]["bytes"] == case["matmult_bytes"]
+    assert case["vs_bound"]["ts_step_s"]["median_ratio"] <= suite.GUARD_RATIO
     assert case["agreement"]["ts_vs_scipy_max_rel_diff"] <= 1e-10
+
+    rk = data["ranks"]
+    assert _median(rk["ts_1rank_step_s"]) > 0 and _median(rk["ts_2ranks_step_s"]) > 0
+    assert rk["agreement_1_vs_2_ranks"]["max_rel_diff"] <= 1e-10
+    assert rk["traffic_2ranks"]["total"]["ghosts"] > 0
+    assert rk["matmult_bytes_2ranks"] > case["matmult_bytes"]           # + ghosts, off-diagonal offsets
+
+    # no measured kernel ran faster than its bound
+    checks = list(suite.bound_checks(data))
+    assert len(checks) >= 7, [c[0] for c in checks]
+    for label, vb in checks:
+        assert vb["bound_s"] > 0 and vb["best_bound_s"] <= vb["bound_s"], label
+        assert vb["best_ratio"] >= 1.0 and not vb["beats_bound"], (label, vb["best_ratio"])
 
     p = data["pysph"]
     if "skipped" in p:
@@ -59,11 +134,8 @@ def test_quick_benchmarks(tmp_path):
     for r in ("1", "2"):
         assert 0.3 < su["growth_exponent"][r]["setup"] < 3.0
 
-    rk = data["ranks"]
-    assert _median(rk["ts_1rank_step_s"]) > 0 and _median(rk["ts_2ranks_step_s"]) > 0
-    assert rk["agreement_1_vs_2_ranks"]["max_rel_diff"] <= 1e-10
-
     assert data["targets"] and all(t["met"] for t in data["targets"] if "wall time" not in t["target"])
-    for heading in ("Memory bandwidth", "bandwidth bound", "PySPH", "Set-up cost", "1 rank against 2 ranks",
-                    "Targets"):
+    assert any(t["kind"] == "bound" for t in data["targets"])
+    for heading in ("Memory bandwidth", "bandwidth bound", "write-allocate", "Bound = ", "PySPH",
+                    "Set-up cost", "1 rank against 2 ranks", "Targets"):
         assert heading in table

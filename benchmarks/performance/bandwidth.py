@@ -1,55 +1,176 @@
-"""STREAM-style triad a = b + s*c with numpy, for 1 process and for several processes at once.
+"""Compiled bandwidth kernels for the explicit step's bound (issue 11): sum, dot, a 4-stream
+sum, copy and triad in C (``stream_kernels.c``), built at run time with the venv's ``mpicc`` and
+called through ctypes, one pass per call over a buffer of a given working-set size.
 
-numpy's ``a = b + s*c`` makes a full-size temporary (s*c) and so moves 5 arrays instead of
-STREAM's 3.  The triad here works in cache-sized blocks: ``tmp = s*c[blk]`` stays in L1/L2 and
-``a[blk] = b[blk] + tmp`` streams, so the memory traffic is STREAM's (read b and c, write a),
-and the bandwidth is counted as STREAM counts it: 24 bytes per element (the write-allocate read
-of a is not counted).  The naive two-pass numpy triad is reported too, for reference.
+Why compiled kernels: a bound must be the most optimistic honest figure.  The numpy triad that
+set the bound before moved its bytes through a Python loop of blocks and did not count the
+write-allocate read, so it understated what the memory can deliver (12.7 GB/s where these
+kernels read 15-16 GB/s), and the step "beat" it on 2 ranks.  Why working sets: the machine
+reports a large last-level cache, so a small operator can be served from cache; each operator
+is bounded by kernels run at its own working set, and the machine is described by kernels run
+above the cache (> 1 GB).
 
-    python -m benchmarks.performance.bandwidth [--n 2e7] [--repeats 7]
+Bytes per element are counted as the kernels really move them (see stream_kernels.c): stores
+are ordinary stores, so each written line is first read (write-allocate) and is counted, unless
+the compiler's assembly shows streaming stores (then the write-allocate is not counted).  The
+PETSc Vec kernels (compiled -O3 in our PETSc build) are timed by the worker
+(benchmarks.performance.worker), which holds PETSc; this module stays free of MPI and PETSc so
+that the suite's parent process can import it.
+
+    python -m benchmarks.performance.bandwidth [--ws 76e6 1.3e9] [--min-time 0.3]
 """
 
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
+import ctypes
+import hashlib
 import os
+import re
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-BLOCK = 1 << 14                 # 16 Ki doubles = 128 KiB: the temporary stays in L2
+SOURCE = Path(__file__).with_name("stream_kernels.c")
+# -fno-tree-loop-distribute-patterns: else gcc turns the copy loop into a call to memcpy, whose
+# stores glibc makes non-temporal above a threshold; the kernel must move what it says it moves.
+CFLAGS = ["-O3", "-march=native", "-fno-tree-loop-distribute-patterns", "-fPIC"]
+STREAMING_STORE = re.compile(r"\bv?movnt\w*|\bcall\s+\w*mem(cpy|set|move)")
+
+# name -> (arrays the working set is split into, bytes read, bytes written, per element)
+C_KERNELS = {"c_sum": (1, 8, 0), "c_dot": (2, 16, 0), "c_sum4": (4, 32, 0), "c_copy": (2, 8, 8),
+             "c_triad": (3, 16, 8)}
+# Every kernel the worker times, with what it does and its bytes per element (the PETSc ones on
+# sequential Vecs over the same buffer; see worker.Worker._bench_kernels).
+KERNELS = {
+    "c_sum": "C: s += a[i]; read 8",
+    "c_dot": "C: s += a[i] b[i]; read 16",
+    "c_sum4": "C: s += a[i] + b[i] + c[i] + d[i] (4 read streams); read 32",
+    "c_copy": "C: a[i] = b[i]; read 8 + write 8 + write-allocate 8",
+    "c_triad": "C: a[i] = b[i] + s c[i]; read 16 + write 8 + write-allocate 8",
+    "petsc_dot": "PETSc VecDot (BLAS ddot); read 16",
+    "petsc_norm1": "PETSc VecNorm NORM_1 (BLAS dasum); read 8",
+    "petsc_norm2": "PETSc VecNorm NORM_2; read 8",
+    "petsc_norminf": "PETSc VecNorm NORM_INFINITY; read 8",
+    "petsc_axpy": "PETSc VecAXPY y += a x; read 16 + write 8 (y is read first: no write-allocate)",
+}
 
 
-class Triad:
-    def __init__(self, n: int):
-        self.n = int(n)
-        self.a = np.zeros(self.n)
-        self.b = np.full(self.n, 1.0)
-        self.c = np.full(self.n, 2.0)
-        self.tmp = np.empty(BLOCK)
-        self.a[:] = 0.0                       # touch every page before timing
+def compiler() -> str:
+    """The venv's mpicc (the compiler PETSc was built with), next to this Python."""
+    cc = Path(sys.executable).parent / "mpicc"
+    if not cc.exists():
+        raise RuntimeError(f"no mpicc next to {sys.executable}: the bandwidth kernels are built with it")
+    return str(cc)
+
+
+def build() -> tuple[str, dict]:
+    """Compile stream_kernels.c once per source + flags (cached in the temp folder, written
+    atomically so that workers starting at once do not race).  Returns (library, build info)."""
+    cc = compiler()
+    key = hashlib.sha256(SOURCE.read_bytes() + " ".join([cc, *CFLAGS]).encode()).hexdigest()[:16]
+    folder = Path(tempfile.gettempdir()) / f"sphpetsc-bench-kernels-{key}"
+    lib, asm = folder / "libstream_kernels.so", folder / "stream_kernels.s"
+    if not (lib.exists() and asm.exists()):
+        folder.mkdir(parents=True, exist_ok=True)
+        tag = f".{os.getpid()}.tmp"
+        for out, extra in ((asm, ["-S"]), (lib, ["-shared"])):
+            subprocess.run([cc, *CFLAGS, *extra, "-o", str(out) + tag, str(SOURCE)], check=True,
+                           capture_output=True, text=True)
+            os.replace(str(out) + tag, out)
+    streaming = bool(STREAMING_STORE.search(asm.read_text()))
+    return str(lib), {"compiler": cc, "flags": CFLAGS, "streaming_stores_in_assembly": streaming,
+                      "write_allocate_counted": not streaming}
+
+
+def bytes_per_element(name: str, write_allocate: bool = True) -> int:
+    _, read, written = C_KERNELS[name]
+    return read + written * (2 if write_allocate else 1)
+
+
+class CKernels:
+    """The C kernels over one buffer of ``ws_bytes`` (first-touched before timing)."""
+
+    def __init__(self, ws_bytes: float):
+        path, self.build_info = build()
+        lib = ctypes.CDLL(path)
+        P, S, D = ctypes.c_void_p, ctypes.c_size_t, ctypes.c_double
+        lib.bench_sum.restype, lib.bench_sum.argtypes = D, [P, S]
+        lib.bench_dot.restype, lib.bench_dot.argtypes = D, [P, P, S]
+        lib.bench_sum4.restype, lib.bench_sum4.argtypes = D, [P, P, P, P, S]
+        lib.bench_copy.restype, lib.bench_copy.argtypes = None, [P, P, S]
+        lib.bench_triad.restype, lib.bench_triad.argtypes = None, [P, P, P, D, S]
+        self.lib = lib
+        self.n = max(96, int(ws_bytes) // 8)
+        self.buf = np.ones(self.n)                      # ones: the pages are touched now
+        self.wa = self.build_info["write_allocate_counted"]
 
     @property
-    def bytes(self) -> int:
-        return 24 * self.n
+    def ws_bytes(self) -> int:
+        return 8 * self.n
 
-    def blocked(self, s=3.0) -> float:
-        a, b, c, tmp, n = self.a, self.b, self.c, self.tmp, self.n
+    def _parts(self, k):
+        m = self.n // k
+        return [self.buf.ctypes.data + 8 * m * j for j in range(k)], m
+
+    def bytes(self, name: str) -> int:
+        k = C_KERNELS[name][0]
+        return bytes_per_element(name, self.wa) * (self.n // k)
+
+    def read_bytes(self, name: str) -> int:
+        """The bytes of a pass that are reads (a write-allocate is a read)."""
+        k, read, written = C_KERNELS[name]
+        return (read + (written if self.wa else 0)) * (self.n // k)
+
+    def run(self, name: str) -> float:
+        """One pass of kernel ``name``; seconds."""
+        (p, m), lib = self._parts(C_KERNELS[name][0]), self.lib
         t0 = time.perf_counter()
-        for i in range(0, n, BLOCK):
-            j = min(i + BLOCK, n)
-            t = tmp[: j - i]
-            np.multiply(c[i:j], s, out=t)
-            np.add(b[i:j], t, out=a[i:j])
+        if name == "c_sum":
+            lib.bench_sum(p[0], m)
+        elif name == "c_dot":
+            lib.bench_dot(p[0], p[1], m)
+        elif name == "c_sum4":
+            lib.bench_sum4(p[0], p[1], p[2], p[3], m)
+        elif name == "c_copy":
+            lib.bench_copy(p[0], p[1], m)
+        else:
+            lib.bench_triad(p[0], p[1], p[2], 3.0, m)
         return time.perf_counter() - t0
 
-    def naive(self, s=3.0) -> float:
-        t0 = time.perf_counter()
-        np.multiply(self.c, s, out=self.a)
-        np.add(self.a, self.b, out=self.a)
-        return time.perf_counter() - t0
+
+def last_level_cache(cpu_cache=Path("/sys/devices/system/cpu/cpu0/cache")) -> dict | None:
+    """The highest-level data or unified cache that sysfs reports for cpu0 (under a hypervisor this
+    is what the guest is told, not necessarily what it gets: the kernels at each working set
+    measure what it gets)."""
+    best = None
+    for d in sorted(cpu_cache.glob("index*")):
+        try:
+            level, kind = int((d / "level").read_text()), (d / "type").read_text().strip()
+            size = (d / "size").read_text().strip()
+            shared = (d / "shared_cpu_list").read_text().strip()
+        except (OSError, ValueError):
+            continue
+        if kind == "Instruction":
+            continue
+        scale = {"K": 2 ** 10, "M": 2 ** 20, "G": 2 ** 30}.get(size[-1:], 1)
+        nbytes = int(size.rstrip("KMG")) * scale
+        if best is None or level > best["level"]:
+            best = {"level": level, "bytes": nbytes, "shared_cpu_list": shared}
+    return best
+
+
+def timed_calls(call, min_time: float, min_calls: int = 3) -> list:
+    """Call ``call()`` (returning seconds) until min_time has passed and min_calls were made."""
+    times, t_end = [], time.perf_counter() + min_time
+    while len(times) < min_calls or time.perf_counter() < t_end:
+        times.append(call())
+    return times
 
 
 def summary(values) -> dict:
@@ -58,60 +179,19 @@ def summary(values) -> dict:
     return {"median": statistics.median(v), "min": v[0], "max": v[-1], "n": len(v), "values": v}
 
 
-def _child(n, repeats, barrier, queue, kind):
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    tr = Triad(n)
-    getattr(tr, kind)()                       # warm-up
-    times = []
-    for _ in range(repeats):
-        barrier.wait()
-        times.append(getattr(tr, kind)())
-    queue.put(times)
-
-
-def triad_processes(n: int, repeats: int, procs: int, kind="blocked") -> dict:
-    """``procs`` processes run the triad at the same moment (a barrier before each repeat).
-    Bandwidth of a repeat: the bytes moved by all processes / the slowest process's time."""
-    ctx = mp.get_context("fork")
-    barrier, queue = ctx.Barrier(procs), ctx.Queue()
-    ps = [ctx.Process(target=_child, args=(n, repeats, barrier, queue, kind)) for _ in range(procs)]
-    for p in ps:
-        p.start()
-    results = [queue.get() for _ in ps]
-    for p in ps:
-        p.join()
-    per_rep = [max(r[k] for r in results) for k in range(repeats)]
-    bw = [procs * 24 * n / t / 1e9 for t in per_rep]
-    return {"processes": procs, "n": n, "array_MB": 8 * n / 1e6, "kind": kind,
-            "GBps": summary(bw)}
-
-
-def measure(n: int, repeats: int) -> dict:
-    """1 process (blocked and naive) and 2 processes at once, interleaved rounds so drift in the
-    machine's load affects each alike."""
-    one, naive, two = [], [], []
-    tr = Triad(n)
-    tr.blocked()
-    rounds = max(1, repeats)
-    for _ in range(rounds):
-        one.append(24 * n / tr.blocked() / 1e9)
-        naive.append(24 * n / tr.naive() / 1e9)
-        two += triad_processes(n, 1, 2)["GBps"]["values"]
-    del tr
-    return {"n": n, "array_MB": 8 * n / 1e6, "block": BLOCK,
-            "one_process_GBps": summary(one), "one_process_naive_numpy_GBps": summary(naive),
-            "two_processes_GBps": summary(two)}
-
-
 def main(argv=None):
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=float, default=2e7)
-    ap.add_argument("--repeats", type=int, default=7)
+    ap = argparse.ArgumentParser(description="the C kernels on 1 process, best pass, GB/s")
+    ap.add_argument("--ws", type=float, nargs="+", default=[76e6, 1.3e9], help="working sets, bytes")
+    ap.add_argument("--min-time", type=float, default=0.3)
     args = ap.parse_args(argv)
-    res = measure(int(args.n), args.repeats)
-    for k in ("one_process_GBps", "one_process_naive_numpy_GBps", "two_processes_GBps"):
-        s = res[k]
-        print(f"{k:32s} {s['median']:6.2f}  [{s['min']:.2f} .. {s['max']:.2f}]")
+    for ws in args.ws:
+        k = CKernels(ws)
+        k.run("c_sum")                                   # warm-up (and into cache if it fits)
+        line = [f"{k.ws_bytes / 1e6:9.1f} MB"]
+        for name in C_KERNELS:
+            best = min(timed_calls(lambda name=name: k.run(name), args.min_time))
+            line.append(f"{name} {k.bytes(name) / best / 1e9:6.1f}")
+        print("  ".join(line), f"(GB/s; write-allocate counted: {k.wa})")
 
 
 if __name__ == "__main__":

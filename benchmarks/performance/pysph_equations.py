@@ -35,3 +35,11 @@ class StaticEulerIntegrator(Integrator):
         self.compute_accelerations(0, False)
         self.stage1()
         self.do_post_stage(dt, 1)
+
+
+class EulerUpdate(Equation):
+    """T_a += dt dT_a/dt, as an equation of its own group (after the conduction group), so that
+    one compiled SPHEvaluator call makes a whole explicit Euler step."""
+
+    def post_loop(self, d_idx, d_T, d_aT, dt):
+        d_T[d_idx] = d_T[d_idx] + dt * d_aT[d_idx]

@@ -1,18 +1,25 @@
-"""The performance suite (issue 7): memory bandwidth, the explicit step against its bandwidth
-bound, PETSc TS against a plain scipy loop and against PySPH, set-up cost and its growth, the
-1e6-particle run (wall time, peak memory per rank), 1 rank against 2.
+"""The performance suite (issues 7 and 11): memory bandwidth, the explicit step against its
+bandwidth bound, PETSc TS against a plain scipy loop and against PySPH, set-up cost and its
+growth, the 1e6-particle run (wall time, peak memory per rank), 1 rank against 2.
 
     python -m benchmarks [--quick] [--results DIR]
 
 Every figure is the median of repeats with its min/max.  Comparisons are taken side by side:
 the engines being compared live in worker processes (benchmarks.performance.worker) that are alive at the
 same time and are timed in turns, round after round (the order rotating), so a change in the
-machine's load affects each alike.  The bandwidth that sets the bound is measured in the same
-worker, in the same rounds, as the step it bounds.
+machine's load affects each alike.  The bandwidth that sets a bound is measured in the same
+worker, in the same rounds, as the step it bounds, by compiled kernels (C sum, dot, 4-stream
+sum, copy, triad and PETSc's Vec dot, norms, AXPY: benchmarks.performance.bandwidth) over the operator's own
+working set, so that an operator that fits in the last-level cache gets a cache-level bound.
 
-Quick mode (small sizes, < 2 minutes) exits with status 1 if the explicit step is more than 3
-times its bandwidth bound, or if an engine's temperatures disagree with the TS ones by more
-than 1e-10 relative: a regression guard, not a test of the full targets.
+The bound of a kernel (MatMult, TS step) = the bytes it moves, counted as a lower bound
+(worker.Worker._matmult_traffic, worker.VEC_OP_BYTES), / the fastest bandwidth any of those
+kernels reached.  Both modes exit with status 1 if any measured kernel (TS step, MatMult, the
+scipy loop, on 1 or 2 ranks) ran faster than its bound: its best time below the bytes / the
+best bandwidth seen, which would mean the bound is wrong.  Quick mode (small sizes, < 2
+minutes) also exits 1 if the explicit step is more than GUARD_RATIO times its bound, or if an
+engine's temperatures disagree with the TS ones by more than 1e-10 relative: a regression
+guard, not a test of the full targets.
 """
 
 from __future__ import annotations
@@ -28,36 +35,45 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bandwidth
-from .bandwidth import summary
+from .bandwidth import KERNELS, last_level_cache, summary
 from .client import Worker
 from ..common import MPIEXEC, RESULTS, ROOT, machine
 
 H15 = "sph.h_ratio=1.5"
+# the operator users run by default (sph.method = "accurate" on a cuboid), stated in full
+DEFAULT_OPERATOR = [H15, "sph.surface_treatment='mirror'", "sph.laplacian='fourth_order'"]
+# PySPH's equation (pysph_equations.py) is the plain SPH sum: the comparison uses that operator
+PLAIN_OPERATOR = [H15, "sph.surface_treatment='none'", "sph.laplacian='standard'"]
 
 FULL = {
     "repeats": 7,
-    "bandwidth_n": 20_000_000,
+    # working sets of the machine's bandwidth table (all processes together): L2-sized, inside
+    # the reported 480 MiB last-level cache, and well above it
+    "bandwidth_ws": [1e6, 16e6, 76e6, 256e6, 1.3e9, 2.6e9],
+    "bandwidth_repeats": 5,
+    "kernel_min_s": 0.2,                    # each bandwidth kernel: calls for at least this long
     "segment_s": 1.5,                       # target length of one timed segment
-    "step_cases": {"51x51x26": ("static-cuboid", ["particles.per_side=51", H15]),
-                   "126x126x63 (1e6)": ("static-cuboid", ["particles.per_side=126", H15]),
-                   "moving beam 112x31x16": ("moving-cuboid", ["particles.per_side=31", H15])},
-    "pysph_case": ("31x31x16", ["particles.per_side=31", H15]),
-    "pysph_integrators": ("static", "default"),
+    "step_cases": {"51x51x26": ("static-cuboid", ["particles.per_side=51", *DEFAULT_OPERATOR]),
+                   "126x126x63 (1e6)": ("static-cuboid", ["particles.per_side=126", *DEFAULT_OPERATOR]),
+                   "moving beam 112x31x16": ("moving-cuboid", ["particles.per_side=31", *DEFAULT_OPERATOR])},
+    "pysph_case": ("31x31x16", ["particles.per_side=31", *PLAIN_OPERATOR]),
+    "pysph_integrators": ("evaluator", "evaluator_rebin", "static", "default"),
     "agreement_steps": 40,
     "setup_sizes": {"1e4": 27, "1e5": 58, "1e6": 126},
     "setup_repeats": 5,
     "ranks_case": "126x126x63 (1e6)",
-    "run_1e6": ["particles.per_side=126", H15, "run.end_tau=1"],
+    "run_1e6": ["particles.per_side=126", *DEFAULT_OPERATOR, "run.end_tau=1"],
     "run_repeats": 3,
 }
 QUICK = {
     "repeats": 5,
-    "bandwidth_n": 20_000_000,
+    "bandwidth_ws": [1.3e9],
+    "bandwidth_repeats": 2,
+    "kernel_min_s": 0.05,
     "segment_s": 0.25,
-    "step_cases": {"41x41x21": ("static-cuboid", ["particles.per_side=41", H15])},
-    "pysph_case": ("17x17x9", ["particles.per_side=17", H15]),
-    "pysph_integrators": ("static",),
+    "step_cases": {"41x41x21": ("static-cuboid", ["particles.per_side=41", *DEFAULT_OPERATOR])},
+    "pysph_case": ("17x17x9", ["particles.per_side=17", *PLAIN_OPERATOR]),
+    "pysph_integrators": ("evaluator",),
     "agreement_steps": 10,
     "setup_sizes": {"1e3": 12, "3e3": 18, "1e4": 27},
     "setup_repeats": 5,
@@ -65,7 +81,12 @@ QUICK = {
     "run_1e6": None,
     "run_repeats": 0,
 }
-GUARD_RATIO = 3.0
+# The quick case (41 per side, 42 MB) fits in the last-level cache, so its bound is a cache-level
+# one, and a cache-resident step is the noisiest to time on a shared machine (a neighbour's
+# process shares that cache): two quick runs on a lightly loaded machine put its step at 2.7
+# and 4.7 times its bound.  The guard leaves room for that noise, so it catches a step that got
+# several times slower, not a small regression (the full run's ratios are the measurement).
+GUARD_RATIO = 8.0
 AGREEMENT_TOL = 1e-10
 
 
@@ -73,10 +94,55 @@ def log(msg):
     print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def matmult_bytes(nnz: int, rows: int) -> int:
-    """A full AIJ MatMult: 8-byte value + 4-byte column index per stored entry, 4-byte row offsets,
-    read x (8 N), write y (8 N)."""
-    return 12 * nnz + 4 * (rows + 1) + 16 * rows
+def _fastest(per_round: list) -> dict:
+    """Rounds of kernel -> GB/s: each kernel's summary, the kernel with the highest median
+    (it defines the bound: a bound takes the most optimistic honest figure), the fastest of each
+    round and the best of all."""
+    ks = {k: summary([r[k] for r in per_round]) for k in per_round[0]}
+    fastest = max(ks, key=lambda k: ks[k]["median"])
+    per_round_max = [max(r.values()) for r in per_round]
+    return {"kernels_GBps": ks, "defining_kernel": fastest, "GBps": ks[fastest],
+            "per_round_fastest_GBps": per_round_max, "best_GBps": max(per_round_max)}
+
+
+def kernel_rounds(per_round: list) -> dict:
+    """The bandwidth kernels over the rounds (each round: the worker's ``rates``: kernel -> GB/s
+    of its best call, all its bytes ("total") and its reads alone ("read"))."""
+    return {**_fastest([r["total"] for r in per_round]), "read": _fastest([r["read"] for r in per_round])}
+
+
+def versus_bound(times, nbytes: float, bw: dict, read_bytes: float | None = None) -> dict:
+    """A kernel's per-round times against its bound (bytes / the fastest kernel's bandwidth, in
+    the same rounds).  median_ratio: ratio of the medians; min/max: of the per-round ratios;
+    best_ratio: the kernel's best time / the bytes over the best bandwidth of any kernel in any
+    round.  best_ratio < 1 means the kernel beat its bound: then the bound is wrong.
+    read_rate_s (informative, not checked): the read bytes / the fastest read rate of any kernel;
+    one core's reads are what limit a read-dominated MatMult, and its few writes come on top."""
+    t = np.asarray(times, dtype=float)
+    bound = nbytes / (bw["GBps"]["median"] * 1e9)
+    best_bound = nbytes / (bw["best_GBps"] * 1e9)
+    per_round = t / (nbytes / (np.asarray(bw["per_round_fastest_GBps"]) * 1e9))
+    best_ratio = float(t.min() / best_bound)
+    out = {"bytes": nbytes, "bound_s": bound, "best_bound_s": best_bound,
+           "median_ratio": float(np.median(t)) / bound, "min": float(per_round.min()),
+           "max": float(per_round.max()), "per_round": per_round.tolist(),
+           "best_ratio": best_ratio, "beats_bound": best_ratio < 1.0,
+           "effective_GBps": nbytes / float(np.median(t)) / 1e9}
+    if read_bytes is not None:
+        rt = read_bytes / (bw["read"]["GBps"]["median"] * 1e9)
+        out.update(read_bytes=read_bytes, read_rate_s=rt, median_ratio_read=float(np.median(t)) / rt)
+    return out
+
+
+def traffic_of(w) -> dict:
+    """The worker's byte counts (worker.Worker.op_traffic), without the reply's envelope."""
+    return {k: v for k, v in w("traffic").items() if k not in ("ok", "op")}
+
+
+def bound_engine(w, cfg, ws=None):
+    """A rounds() engine: every bandwidth kernel in worker ``w`` at working set ``ws`` (default:
+    the operator's own, per rank)."""
+    return (lambda: w("bound", ws=ws, min_time=cfg["kernel_min_s"]), "rates")
 
 
 def calibrate(call, est_steps=2, target_s=1.0, minimum=3, maximum=100000):
@@ -131,13 +197,68 @@ def fmt(s, scale=1.0, digits=3, unit=""):
 # sections
 
 def section_bandwidth(cfg):
-    log(f"bandwidth: triad, {cfg['bandwidth_n']:.0e} doubles per array, {cfg['repeats']} rounds")
-    return bandwidth.measure(cfg["bandwidth_n"], cfg["repeats"])
+    """The machine's bandwidth: every kernel on 1 process and on 2 processes at once (a 1-rank
+    and a 2-rank worker, alive together, in turns) at each working set (all processes
+    together; a 2-process working set is split between them)."""
+    sizes, reps = cfg["bandwidth_ws"], cfg["bandwidth_repeats"]
+    log(f"bandwidth: {len(KERNELS)} compiled kernels at {', '.join(f'{x / 1e6:g}' for x in sizes)} MB, "
+        f"1 and 2 processes, {reps} rounds")
+    ws = {1: Worker([], ranks=1, extra=["--no-build"]), 2: Worker([], ranks=2, extra=["--no-build"])}
+    out = {"working_sets_bytes": sizes, "rounds": reps, "kernels": KERNELS, "sizes": {},
+           "last_level_cache": last_level_cache()}
+    try:
+        for size in sizes:
+            first = {r: w("bound", ws=size, min_time=0.0, min_calls=1) for r, w in ws.items()}  # allocate
+            res, _ = rounds({r: bound_engine(w, cfg, ws=size) for r, w in ws.items()}, reps)
+            entry = {}
+            for r in ws:
+                entry[f"{r}_process{'es' if r > 1 else ''}"] = {
+                    **kernel_rounds(res[r]), "ws_bytes_total": first[r]["ws_bytes_total"]}
+            out["sizes"][f"{size:g}"] = entry
+            one, two = entry["1_process"], entry["2_processes"]
+            log(f"  {size / 1e6:g} MB: 1 process {one['defining_kernel']} {fmt(one['GBps'], unit=' GB/s')}; "
+                f"2 processes {two['defining_kernel']} {fmt(two['GBps'], unit=' GB/s')}")
+        out["build"] = first[1]["build"]
+    finally:
+        for w in ws.values():
+            w.close()
+    return out
+
+
+def _calibrated_engines(w, cfg, moving):
+    """The timed engines of a 1-rank step case, each calibrated to a segment of cfg['segment_s']."""
+    seg = cfg["segment_s"]
+    w("ts", steps=2)                                      # warm-up
+    n_ts = calibrate(lambda n: w("ts", steps=n), target_s=seg)
+    n_mult = calibrate(lambda n: w("mult", n=n), target_s=seg)
+    engines = {"bound": bound_engine(w, cfg),
+               "ts_step_s": (lambda: w("ts", steps=n_ts), "per_step_s"),
+               "mult_s": (lambda: w("mult", n=n_mult), "per_mult_s")}
+    steps = {"ts": n_ts, "mult": n_mult, "scipy": None}
+    if not moving:
+        n_sp = calibrate(lambda n: w("scipy", steps=n), target_s=seg)
+        engines["scipy_step_s"] = (lambda: w("scipy", steps=n_sp), "per_step_s")
+        w("lexmult", n=1)                                  # builds the renumbered copy
+        engines["mult_lex_s"] = (lambda: w("lexmult", n=n_mult), "per_mult_s")
+        steps["scipy"] = n_sp
+    w("bound", min_time=0.0, min_calls=1)                  # allocates the kernels' buffer
+    return engines, steps
+
+
+def _fits_cache(nbytes):
+    llc = last_level_cache()
+    return None if llc is None else bool(nbytes < llc["bytes"])
+
+
+# what each timed engine moves: a TS step its MatMult and Vec passes; the others one MatMult
+# (the scipy loop's numpy vector passes are not counted: a lower bound on its bytes)
+BYTES_OF = {"ts_step_s": "ts_step", "mult_s": "matmult", "mult_lex_s": "matmult", "scipy_step_s": "matmult"}
 
 
 def step_case(name, spec, cfg, workers_keep=None):
-    """1 rank: TS step, bare MatMult, scipy loop, the triad, in turns; then agreement.  A moving
-    beam's source changes every step (the pre-step hook recomputes it), so no scipy loop there."""
+    """1 rank: TS step, bare MatMult, scipy loop, the bandwidth kernels, in turns; then
+    agreement and the byte counts.  A moving beam's source changes every step (the pre-step
+    hook recomputes it), so no scipy loop there."""
     case, overrides = spec
     log(f"step vs bound: {name}: starting the 1-rank worker")
     t0 = time.perf_counter()
@@ -146,23 +267,8 @@ def step_case(name, spec, cfg, workers_keep=None):
     moving = info.get("moving_source", False)
     log(f"  {info['rows']} rows, {info['nnz']} stored entries ({info['nnz_per_row']:.1f}/row), "
         f"built in {time.perf_counter() - t0:.1f} s")
-    seg = cfg["segment_s"]
-    w("ts", steps=2)                                      # warm-up
-    n_ts = calibrate(lambda n: w("ts", steps=n), target_s=seg)
-    n_mult = calibrate(lambda n: w("mult", n=n), target_s=seg)
-    n_sp = None if moving else calibrate(lambda n: w("scipy", steps=n), target_s=seg)
-    bw_n = cfg["bandwidth_n"]
-    w("triad", n=bw_n)
+    engines, steps = _calibrated_engines(w, cfg, moving)
     load0 = load()
-    engines = {
-        "triad_GBps": (lambda: w("triad", n=bw_n), "GBps"),
-        "ts_step_s": (lambda: w("ts", steps=n_ts), "per_step_s"),
-        "mult_s": (lambda: w("mult", n=n_mult), "per_mult_s"),
-    }
-    if not moving:
-        engines["scipy_step_s"] = (lambda: w("scipy", steps=n_sp), "per_step_s")
-        w("lexmult", n=1)                                  # builds the renumbered copy
-        engines["mult_lex_s"] = (lambda: w("lexmult", n=n_mult), "per_mult_s")
     res, cpu = rounds(engines, cfg["repeats"])
     k = cfg["agreement_steps"]
     cmp_ = {"T_max": None}
@@ -172,44 +278,64 @@ def step_case(name, spec, cfg, workers_keep=None):
         w("scipy", steps=k)
         cmp_ = w("compare")
     mem = w("mem")
+    traffic = traffic_of(w)                              # after the timings: it starts PETSc's log
     if workers_keep is not None:
         workers_keep[name] = w
     else:
         w.close()
-    nbytes = matmult_bytes(info["nnz"], info["rows"])
-    out = {"case": case, "overrides": overrides, "moving_source": moving, "rows": info["rows"], "wall_particles": info["wall_particles"],
-           "nnz": info["nnz"], "nnz_per_row": info["nnz_per_row"], "dt": info["dt"],
-           "matmult_bytes": nbytes, "steps_per_segment": {"ts": n_ts, "mult": n_mult, "scipy": n_sp},
-           "worker_setup_timings_s": info["setup_timings_s"], "worker_memory": mem["per_rank"],
-           "load_average_before_after": [load0, load()], "least_cpu_share": cpu}
+    tot = traffic["total"]
+    bw = kernel_rounds(res.pop("bound"))
+    out = {"case": case, "overrides": overrides, "moving_source": moving, "rows": info["rows"],
+           "wall_particles": info["wall_particles"], "nnz": info["nnz"], "nnz_per_row": info["nnz_per_row"],
+           "dt": info["dt"], "matmult_bytes": tot["matmult_bytes"], "ts_step_bytes": tot["ts_step_bytes"],
+           "footprint_bytes": tot["footprint_bytes"], "traffic": traffic, "bandwidth": bw,
+           "fits_last_level_cache": _fits_cache(tot["footprint_bytes"]),
+           "steps_per_segment": steps, "worker_setup_timings_s": info["setup_timings_s"],
+           "worker_memory": mem["per_rank"], "load_average_before_after": [load0, load()],
+           "least_cpu_share": cpu, "vs_bound": {}}
     for key, vals in res.items():
         out[key] = summary(vals)
-    bw = np.array(res["triad_GBps"])
-    bound = nbytes / (out["triad_GBps"]["median"] * 1e9)
-    out["bound_s"] = bound
-    out["bound_s_per_round"] = summary(nbytes / (bw * 1e9))
-    # ratio of medians, and the spread of the per-round ratios (each round's step / its bound)
-    for key in [k2 for k2 in ("ts_step_s", "mult_s", "scipy_step_s", "mult_lex_s") if k2 in res]:
-        per_round = np.array(res[key]) / (nbytes / (bw * 1e9))
-        out[key[:-2] + "_over_bound"] = {
-            "median_ratio": out[key]["median"] / bound, **{
-                k2: v for k2, v in summary(per_round).items() if k2 != "values"},
-            "per_round": per_round.tolist()}
-    out["best_ratio_ts"] = out["ts_step_s"]["min"] / (nbytes / (out["triad_GBps"]["max"] * 1e9))
-    out["best_ratio_mult"] = out["mult_s"]["min"] / (nbytes / (out["triad_GBps"]["max"] * 1e9))
-    out["effective_GBps_ts"] = nbytes / out["ts_step_s"]["median"] / 1e9
-    out["effective_GBps_mult"] = nbytes / out["mult_s"]["median"] / 1e9
+        what = BYTES_OF[key]
+        out["vs_bound"][key] = versus_bound(vals, tot[f"{what}_bytes"], bw, tot[f"{what}_read_bytes"])
     out["scipy_over_ts"] = (out["scipy_step_s"]["median"] / out["ts_step_s"]["median"]
                             if not moving else None)
     out["agreement"] = {"steps": k, "ts_vs_scipy_max_rel_diff": cmp_.get("scipy_max_rel_diff"),
                         "same_steps": cmp_.get("scipy_same_steps"), "T_max_K": cmp_["T_max"]}
+    vb = out["vs_bound"]
     log(f"  TS step {fmt(out['ts_step_s'], 1e3, unit=' ms')}, mult {fmt(out['mult_s'], 1e3, unit=' ms')}, "
-        f"scipy {fmt(out.get('scipy_step_s'), 1e3, unit=' ms')}, triad {fmt(out['triad_GBps'], unit=' GB/s')}; "
-        f"bound {bound * 1e3:.3g} ms, TS/bound {out['ts_step_over_bound']['median_ratio']:.3f}")
+        f"scipy {fmt(out.get('scipy_step_s'), 1e3, unit=' ms')}; {bw['defining_kernel']} "
+        f"{fmt(bw['GBps'], unit=' GB/s')} over {tot['footprint_bytes'] / 1e6:.1f} MB; TS bound "
+        f"{vb['ts_step_s']['bound_s'] * 1e3:.3g} ms, TS/bound {vb['ts_step_s']['median_ratio']:.3f}, "
+        f"MatMult/bound {vb['mult_s']['median_ratio']:.3f}")
     return out
 
 
+def _pysph_rounds(w, cfg):
+    """Build each PySPH path, then time ours, each path and the bandwidth kernels in turns."""
+    inits = {}
+    for kind in cfg["pysph_integrators"]:
+        t0 = time.perf_counter()
+        inits[kind] = w("pysph_init", integrator=kind)
+        log(f"  PySPH '{kind}' built (code generation + compile + neighbours) in "
+            f"{time.perf_counter() - t0:.1f} s")
+    seg = cfg["segment_s"]
+    w("ts", steps=2)
+    n_ts = calibrate(lambda n: w("ts", steps=n), target_s=seg)
+    engines = {"ts_step_s": (lambda: w("ts", steps=n_ts), "per_step_s"), "bound": bound_engine(w, cfg)}
+    n_p = {}
+    for kind in cfg["pysph_integrators"]:
+        n_p[kind] = calibrate(lambda n, kind=kind: w("pysph", steps=n, integrator=kind),
+                              est_steps=1, target_s=seg, minimum=2)
+        engines[f"pysph_{kind}_step_s"] = (lambda kind=kind: w("pysph", steps=n_p[kind],
+                                                               integrator=kind), "per_step_s")
+    w("bound", min_time=0.0, min_calls=1)
+    res, _ = rounds(engines, cfg["repeats"])
+    return inits, res, {"ts": n_ts, **{f"pysph_{k}": v for k, v in n_p.items()}}
+
+
 def section_pysph(cfg):
+    """Ours against each PySPH path on the same particles, 1 process each, in turns; then the
+    temperatures after the same steps."""
     name, overrides = cfg["pysph_case"]
     from . import pysph_engine
     if not pysph_engine.available():
@@ -224,25 +350,10 @@ def section_pysph(cfg):
     out = {"case": name, "overrides": overrides, "solid_particles": info["rows"],
            "wall_particles": info["wall_particles"], "dt": info["dt"], "integrators": {}}
     try:
-        inits = {}
-        for kind in cfg["pysph_integrators"]:
-            t0 = time.perf_counter()
-            inits[kind] = w("pysph_init", integrator=kind)
-            log(f"  PySPH '{kind}' built (code generation + compile + neighbours) in "
-                f"{time.perf_counter() - t0:.1f} s")
-        seg = cfg["segment_s"]
-        w("ts", steps=2)
-        n_ts = calibrate(lambda n: w("ts", steps=n), target_s=seg)
-        engines = {"ts_step_s": (lambda: w("ts", steps=n_ts), "per_step_s")}
-        n_p = {}
-        for kind in cfg["pysph_integrators"]:
-            n_p[kind] = calibrate(lambda n, kind=kind: w("pysph", steps=n, integrator=kind),
-                                  est_steps=1, target_s=seg, minimum=2)
-            engines[f"pysph_{kind}_step_s"] = (lambda kind=kind: w("pysph", steps=n_p[kind],
-                                                                   integrator=kind), "per_step_s")
         load0 = load()
-        res, _ = rounds(engines, cfg["repeats"])
+        inits, res, out["steps_per_segment"] = _pysph_rounds(w, cfg)
         out["load_average_before_after"] = [load0, load()]
+        traffic = traffic_of(w)
         w("reset")
         k = cfg["agreement_steps"]
         w("ts", steps=k)
@@ -252,7 +363,10 @@ def section_pysph(cfg):
     finally:
         w.close()
     out["ts_step_s"] = summary(res["ts_step_s"])
-    out["steps_per_segment"] = {"ts": n_ts, **{f"pysph_{k}": v for k, v in n_p.items()}}
+    out["bandwidth"] = kernel_rounds(res["bound"])
+    out["footprint_bytes"] = traffic["total"]["footprint_bytes"]
+    tot = traffic["total"]
+    out["vs_bound"] = versus_bound(res["ts_step_s"], tot["ts_step_bytes"], out["bandwidth"], tot["ts_step_read_bytes"])
     for kind in cfg["pysph_integrators"]:
         s = summary(res[f"pysph_{kind}_step_s"])
         per_round = np.array(res[f"pysph_{kind}_step_s"]) / np.array(res["ts_step_s"])
@@ -275,7 +389,7 @@ def section_setup(cfg):
     """Set-up phases for each size, 1 and 2 ranks: both workers alive, timed in turns."""
     out = {"sizes": {}, "repeats": cfg["setup_repeats"]}
     for label, per_side in cfg["setup_sizes"].items():
-        overrides = [f"particles.per_side={per_side}", H15]
+        overrides = [f"particles.per_side={per_side}", *DEFAULT_OPERATOR]
         log(f"set-up: {label} ({per_side} per side), 1 and 2 ranks, {cfg['setup_repeats']} rounds")
         ws = {}
         try:
@@ -323,7 +437,8 @@ def section_setup(cfg):
 
 
 def section_ranks(cfg, name, overrides, w1=None):
-    """The step loop on 1 rank and on 2 ranks, both workers alive, in turns."""
+    """The step loop on 1 rank and on 2 ranks, both workers alive, in turns, with the bandwidth
+    kernels of each (1 process; 2 processes at once, each over its own part of the operator)."""
     log(f"1 rank vs 2 ranks: {name}")
     w1 = w1 or Worker(overrides, ranks=1, extra=["--no-scipy"])
     w2 = Worker(overrides, ranks=2)
@@ -332,16 +447,15 @@ def section_ranks(cfg, name, overrides, w1=None):
         w2("ts", steps=2)
         w1("ts", steps=2)
         n = calibrate(lambda k: w1("ts", steps=k), target_s=seg)
-        bw_n = cfg["bandwidth_n"]
-        w2("triad", n=bw_n)
-        w1("triad", n=bw_n)
+        w2("bound", min_time=0.0, min_calls=1)
+        w1("bound", min_time=0.0, min_calls=1)
         load0 = load()
         res, cpu = rounds({
             "ts_1rank_step_s": (lambda: w1("ts", steps=n), "per_step_s"),
             "ts_2ranks_step_s": (lambda: w2("ts", steps=n), "per_step_s"),
             "mult_2ranks_s": (lambda: w2("mult", n=n), "per_mult_s"),
-            "triad_1proc_GBps": (lambda: w1("triad", n=bw_n), "GBps"),
-            "triad_2proc_GBps": (lambda: w2("triad", n=bw_n), "GBps"),
+            "bound_1proc": bound_engine(w1, cfg),
+            "bound_2proc": bound_engine(w2, cfg),
         }, cfg["repeats"])
         load1 = load()
         w1("reset")
@@ -353,29 +467,34 @@ def section_ranks(cfg, name, overrides, w1=None):
             w1("save_T", path=f"{tmp}/T1.npy")
             w2("save_T", path=f"{tmp}/T2.npy")
             T1, T2 = np.load(f"{tmp}/T1.npy"), np.load(f"{tmp}/T2.npy")
-        info = w2.ready
+        tr = {1: traffic_of(w1)["total"], 2: traffic_of(w2)}
     finally:
         w1.close()                      # also when handed over by the step section: done with it
         w2.close()
+    bw = {1: kernel_rounds(res.pop("bound_1proc")), 2: kernel_rounds(res.pop("bound_2proc"))}
     out = {"case": name, "steps_per_segment": n, "load_average_before_after": [load0, load1],
-           "least_cpu_share": cpu}
+           "least_cpu_share": {k2: v for k2, v in cpu.items() if not k2.startswith("bound")},
+           "bandwidth_1proc": bw[1], "bandwidth_2proc": bw[2], "traffic_2ranks": tr[2],
+           "ts_step_bytes_1rank": tr[1]["ts_step_bytes"], "ts_step_bytes_2ranks": tr[2]["total"]["ts_step_bytes"],
+           "matmult_bytes_2ranks": tr[2]["total"]["matmult_bytes"]}
     for key, vals in res.items():
         out[key] = summary(vals)
     per_round = np.array(res["ts_1rank_step_s"]) / np.array(res["ts_2ranks_step_s"])
     out["speedup_2_over_1"] = {"median_ratio": out["ts_1rank_step_s"]["median"] / out["ts_2ranks_step_s"]["median"],
                                **{k2: v for k2, v in summary(per_round).items() if k2 != "values"}}
-    bw_ratio = np.array(res["triad_2proc_GBps"]) / np.array(res["triad_1proc_GBps"])
-    out["bandwidth_2_over_1"] = {"median_ratio": out["triad_2proc_GBps"]["median"] / out["triad_1proc_GBps"]["median"],
-                                 **{k2: v for k2, v in summary(bw_ratio).items() if k2 != "values"}}
-    nbytes = matmult_bytes(info["nnz"], info["rows"])
-    bound2 = nbytes / (out["triad_2proc_GBps"]["median"] * 1e9)
-    out["bound_2proc_s"] = bound2
-    out["ts_2ranks_over_2proc_bound"] = out["ts_2ranks_step_s"]["median"] / bound2
-    out["mult_2ranks_over_2proc_bound"] = out["mult_2ranks_s"]["median"] / bound2
+    out["bandwidth_2_over_1"] = bw[2]["GBps"]["median"] / bw[1]["GBps"]["median"]
+    out["vs_bound"] = {
+        "ts_1rank_step_s": versus_bound(res["ts_1rank_step_s"], tr[1]["ts_step_bytes"], bw[1],
+                                        tr[1]["ts_step_read_bytes"]),
+        "ts_2ranks_step_s": versus_bound(res["ts_2ranks_step_s"], out["ts_step_bytes_2ranks"], bw[2],
+                                         tr[2]["total"]["ts_step_read_bytes"]),
+        "mult_2ranks_s": versus_bound(res["mult_2ranks_s"], out["matmult_bytes_2ranks"], bw[2],
+                                      tr[2]["total"]["matmult_read_bytes"])}
     out["agreement_1_vs_2_ranks"] = {"steps": k, "max_rel_diff": float(np.max(np.abs(T1 - T2))
                                                                         / max(np.max(np.abs(T1)), 1e-300))}
     log(f"  1 rank {fmt(out['ts_1rank_step_s'], 1e3, unit=' ms')}, 2 ranks "
-        f"{fmt(out['ts_2ranks_step_s'], 1e3, unit=' ms')}: speed-up {out['speedup_2_over_1']['median_ratio']:.2f}")
+        f"{fmt(out['ts_2ranks_step_s'], 1e3, unit=' ms')}: speed-up {out['speedup_2_over_1']['median_ratio']:.2f}; "
+        f"2-rank step / 2-process bound {out['vs_bound']['ts_2ranks_step_s']['median_ratio']:.3f}")
     return out
 
 
@@ -417,14 +536,37 @@ def section_run(cfg):
 # ---------------------------------------------------------------------------------------------
 # targets and the table
 
+ENGINE_LABEL = {"ts_step_s": "TS step", "mult_s": "MatMult", "mult_lex_s": "MatMult (lexicographic order)",
+                "scipy_step_s": "scipy loop", "ts_1rank_step_s": "TS step, 1 rank",
+                "ts_2ranks_step_s": "TS step, 2 ranks", "mult_2ranks_s": "MatMult, 2 ranks"}
+
+
+def bound_checks(res):
+    """(label, versus_bound entry) of every measured kernel that has a bound."""
+    for name, c in (res.get("step_vs_bound") or {}).items():
+        for key, vb in c["vs_bound"].items():
+            yield f"{ENGINE_LABEL[key]} ({name}{', 1 rank' if 'rank' not in ENGINE_LABEL[key] else ''})", vb
+    rk = res.get("ranks")
+    if rk:
+        for key, vb in rk["vs_bound"].items():
+            yield f"{ENGINE_LABEL[key]} ({rk['case']}, ranks section)", vb
+    p = res.get("pysph") or {}
+    if "vs_bound" in p:
+        yield f"TS step ({p['case']}, PySPH section, 1 rank)", p["vs_bound"]
+
+
 def targets(res, quick, guard=None):
     guard = GUARD_RATIO if guard is None else guard
     t = []
 
-    def add(name, target, measured, met, note=""):
-        t.append({"target": name, "threshold": target, "measured": measured, "met": bool(met), "note": note})
+    def add(name, target, measured, met, note="", kind=""):
+        t.append({"target": name, "threshold": target, "measured": measured, "met": bool(met), "note": note,
+                  "kind": kind})
+    for label, vb in bound_checks(res):
+        add(f"{label} no faster than its bound", "best time / best bound >= 1", round(vb["best_ratio"], 3),
+            not vb["beats_bound"], "a kernel faster than its bound means the bound is wrong", kind="bound")
     for name, c in res["step_vs_bound"].items():
-        r = c["ts_step_over_bound"]["median_ratio"]
+        r = c["vs_bound"]["ts_step_s"]["median_ratio"]
         if c.get("moving_source"):
             add(f"explicit step / bound with a moving beam ({name})", "informative", round(r, 3), True,
                 "source recomputed every step in the pre-step hook")
@@ -432,7 +574,8 @@ def targets(res, quick, guard=None):
         if quick:
             add(f"quick guard: TS step / bound ({name})", f"<= {guard}", round(r, 3), r <= guard)
         else:
-            add(f"explicit step on 1 rank / bandwidth bound ({name})", "<= 1.3", round(r, 3), r <= 1.3)
+            add(f"explicit step on 1 rank / bandwidth bound ({name})", "<= 1.3", round(r, 3), r <= 1.3,
+                "issue 7's target, against the compiled kernels' bound since issue 11")
         d = c["agreement"]["ts_vs_scipy_max_rel_diff"]
         add(f"TS vs scipy loop temperatures ({name})", f"<= {AGREEMENT_TOL:g} rel", d, d <= AGREEMENT_TOL)
     rk = res.get("ranks")
@@ -471,111 +614,198 @@ def targets(res, quick, guard=None):
     return t
 
 
+BOUND_TEXT = (
+    "Bound = the bytes a kernel moves / the fastest bandwidth that any of the compiled kernels "
+    "(the table above; C -O3 -march=native, and PETSc's Vec kernels) reached in the same worker and the same "
+    "rounds, over the operator's own working set (its footprint: values, indices, row offsets, x, y), so "
+    "that an operator the last-level cache can hold gets a cache-level bound. Bytes of a MatMult, a lower "
+    "bound on its traffic: 8 (value) + 4 (column index) per stored entry, 4 per row offset, x read once "
+    "(8 per row; the assumption: the x entries a block of rows needs stay in cache while it runs), y "
+    "written (8 per row) with ordinary stores, so with its write-allocate (8 per row); on 2 ranks also the "
+    "off-diagonal block's row offsets and each ghost value once (MPI's own copies not counted). A TS step: "
+    "its MatMult + the Vec passes that PETSc's event log counts per step ({vec_ops}; bytes per row, every "
+    "vector read and written once, no write-allocate counted for Vec operations). "
+    "The scipy loop is given the MatMult's bytes only. Ratios: of the medians [min .. max of the "
+    "per-round ratios]; 'best': the best time over the bytes / the best bandwidth of any round, which must "
+    "be >= 1 (the suite fails otherwise: a kernel faster than its bound means the bound is wrong).")
+
+
+def _ratio(vb, digits=3):
+    return f"{vb['median_ratio']:.{digits}f} [{vb['min']:.{digits}f} .. {vb['max']:.{digits}f}]"
+
+
+def _llc_text(bw) -> str:
+    llc = bw.get("last_level_cache")
+    if not llc:
+        return "The machine reports no cache sizes."
+    return (f"The machine reports a {llc['bytes'] / 2 ** 20:.0f} MiB level-{llc['level']} cache shared by "
+            f"CPUs {llc['shared_cpu_list']} (under a hypervisor, what the guest is told): working sets below it "
+            "can be served from it, the columns show what it serves.")
+
+
+def table_bandwidth(bw) -> list:
+    sizes = list(bw["sizes"])
+    b = bw["build"]
+    L = ["## Memory bandwidth (compiled kernels)", "",
+         f"GB/s = bytes moved / time of one pass, best pass of a round (2 processes: both at once, the "
+         f"bytes of both / the slower one's time); median [min .. max] of {bw['rounds']} rounds. Working set "
+         "= all the bytes the kernel's arrays occupy, all processes together. C kernels "
+         f"(`stream_kernels.c`) built with `{Path(b['compiler']).name} {' '.join(b['flags'])}`; streaming stores "
+         f"in their assembly: {'yes' if b['streaming_stores_in_assembly'] else 'none'}, so the write-allocate "
+         f"read of a written array is {'' if b['write_allocate_counted'] else 'not '}counted. {_llc_text(bw)}", "",
+         "| kernel (bytes per element) | processes | " + " | ".join(f"{float(x) / 1e6:g} MB" for x in sizes) + " |",
+         "|---|---|" + "---|" * len(sizes)]
+    for k, what in bw["kernels"].items():
+        for procs in ("1_process", "2_processes"):
+            cells = [fmt(bw["sizes"][x][procs]["kernels_GBps"][k]) for x in sizes]
+            L.append(f"| `{k}`: {what} | {procs[0]} | " + " | ".join(cells) + " |")
+    for procs in ("1_process", "2_processes"):
+        L.append(f"| **fastest: defines the bound** | {procs[0]} | " + " | ".join(
+            f"{bw['sizes'][x][procs]['defining_kernel']} {bw['sizes'][x][procs]['GBps']['median']:.3g}"
+            for x in sizes) + " |")
+    for procs in ("1_process", "2_processes"):
+        L.append(f"| fastest read rate (reads alone) | {procs[0]} | " + " | ".join(
+            f"{bw['sizes'][x][procs]['read']['defining_kernel']} {bw['sizes'][x][procs]['read']['GBps']['median']:.3g}"
+            for x in sizes) + " |")
+    return L + [""]
+
+
+def table_steps(steps) -> list:
+    tr = next(iter(steps.values()))["traffic"]
+    ops = ", ".join(f"{c:g} x {e} {tr['vec_op_bytes_per_element'][e]}"
+                    for e, c in tr["step_events_per_step"].items() if e in tr["vec_op_bytes_per_element"])
+    L = ["## Explicit step against its bandwidth bound (1 rank)", "", BOUND_TEXT.format(vec_ops=ops), "",
+         "| case | rows | stored entries | working set MB | MB per MatMult | MB per TS step | bound kernel GB/s | "
+         "TS bound ms | TS step ms | TS / bound | TS / read-rate figure (fastest reads GB/s) | MatMult ms | MatMult / bound | "
+         "MatMult, lexicographic order: ms (/ bound) | scipy loop ms (/ bound) | scipy / TS | best ratio | "
+         "TS vs scipy max rel diff |", "|" + "---|" * 18]
+    for name, c in steps.items():
+        vb, bw = c["vs_bound"], c["bandwidth"]
+        lex = (f"{fmt(c['mult_lex_s'], 1e3)} ({vb['mult_lex_s']['median_ratio']:.3f})" if "mult_lex_s" in c else "-")
+        sci = (f"{fmt(c['scipy_step_s'], 1e3)} ({vb['scipy_step_s']['median_ratio']:.3f})" if "scipy_step_s" in c else "-")
+        diff = c["agreement"]["ts_vs_scipy_max_rel_diff"]
+        L.append(f"| {name}{' (moving beam)' if c.get('moving_source') else ''} | {c['rows']} | {c['nnz']} | "
+                 f"{c['footprint_bytes'] / 1e6:.1f}{' (fits the LLC)' if c.get('fits_last_level_cache') else ''} | "
+                 f"{c['matmult_bytes'] / 1e6:.1f} | {c['ts_step_bytes'] / 1e6:.1f} | "
+                 f"{bw['defining_kernel']} {fmt(bw['GBps'])} | {vb['ts_step_s']['bound_s'] * 1e3:.3g} | "
+                 f"{fmt(c['ts_step_s'], 1e3)} | {_ratio(vb['ts_step_s'])} | "
+                 f"{vb['ts_step_s']['median_ratio_read']:.3f} ({bw['read']['defining_kernel']} "
+                 f"{bw['read']['GBps']['median']:.3g}) | "
+                 f"{fmt(c['mult_s'], 1e3)} | {_ratio(vb['mult_s'])} | {lex} | {sci} | "
+                 f"{'-' if c['scipy_over_ts'] is None else format(c['scipy_over_ts'], '.2f')} | "
+                 f"{min(v['best_ratio'] for v in vb.values()):.3f} | {'-' if diff is None else format(diff, '.1e')} |")
+    return L + ["", "'Read-rate figure' (informative, not checked): the step's read bytes (all but y's and the "
+                "vectors' own stores) / the fastest read rate of any kernel, its reads alone (a write-allocate "
+                "is a read). One core reads at about the same rate whatever it also writes, and its writes come "
+                "on top, so a kernel that reads and writes (AXPY) shows more bytes/s than one that only reads; "
+                "the MatMult only reads, so this figure is the closer one to what limits it, but kernels "
+                "with more concurrent streams than ours could read faster, so it is not held as a bound. "
+                "'Lexicographic order': the same operator renumbered with x slowest and z fastest (sphpetsc "
+                "uses the Morton curve), for the locality of the x reads. Least share of a core that the "
+                "worker had during a timed segment (1 = never descheduled; the machine is shared): "
+                + ", ".join(f"{n}: {min(v for v in c['least_cpu_share'].values() if v is not None):.2f}"
+                            for n, c in steps.items()) + ".", ""]
+
+
+def table_pysph(p) -> list:
+    L = ["## Against PySPH (1 process each)", ""]
+    if "integrators" not in p:
+        return L + [f"Skipped: {p.get('skipped', '?')}", ""]
+    first = next(iter(p["integrators"].values()))["init"]
+    vb = p["vs_bound"]
+    L += [f"Case {p['case']}: {p['solid_particles']} solid + {p['wall_particles']} wall particles, "
+          f"dt {p['dt']:g} s, same particles, h, kernel (Wendland C2 = PySPH WendlandQuintic 3-D), "
+          "source, explicit Euler; temperatures compared after the same steps. PySPH "
+          f"{first.get('pysph_version', '?')}, compyle {first.get('compyle_version', '?')}, its generated "
+          f"code compiled with `{first.get('compile_flags', '?')}` (OpenMP {'on' if first.get('openmp') else 'off'}: "
+          "1 process against 1 process). The PySPH paths (benchmarks.performance.pysph_engine):", ""]
+    for kind, e in p["integrators"].items():
+        L.append(f"* '{kind}': {e['init'].get('path', '')}")
+    L += ["", f"Our TS step here: {_ratio(vb)} times its bound ({vb['bound_s'] * 1e3:.3g} ms, "
+          f"{p['bandwidth']['defining_kernel']} at {p['footprint_bytes'] / 1e6:.1f} MB).", "",
+          "| engine | ms per step | PySPH / ours | max rel diff of T (steps) |", "|---|---|---|---|",
+          f"| sphpetsc (PETSc TS) | {fmt(p['ts_step_s'], 1e3)} | 1 | - |"]
+    for kind, e in p["integrators"].items():
+        sp = e["speedup_of_ts"]
+        L.append(f"| PySPH '{kind}' | {fmt(e['step_s'], 1e3)} | {sp['median_ratio']:.1f} "
+                 f"[{sp['min']:.1f} .. {sp['max']:.1f}] | {e['max_rel_diff']:.1e} ({e['agreement_steps']}) |")
+    return L + [""]
+
+
+def table_setup(su) -> list:
+    L = ["## Set-up cost (seconds; max over ranks)", "",
+         "| size | particles (+ wall) | ranks | particles | partition | operator (pairs, rows, PETSc) | set-up total | stability bound |",
+         "|---|---|---|---|---|---|---|---|"]
+    for label, e in su["sizes"].items():
+        for r, ph in e["ranks"].items():
+            L.append(f"| {label} | {e['particles']} (+{e['wall_particles']}) | {r} | {fmt(ph['particles'])} | "
+                     f"{fmt(ph['partition'])} | {fmt(ph['operator'])} | "
+                     f"{fmt(ph['setup'])} | {fmt(ph['stability_bound'])} |")
+    return L + ["", "Growth exponent (log-log slope of the medians against particles): " + "; ".join(
+        f"{r} rank(s): set-up {g['setup']:.3f} (operator {g.get('operator', float('nan')):.3f}; "
+        f"with the stability bound {g['setup_plus_stability_bound']:.3f})"
+        for r, g in su["growth_exponent"].items()), ""]
+
+
+def table_ranks(rk) -> list:
+    sp, vb = rk["speedup_2_over_1"], rk["vs_bound"]
+    b1, b2 = rk["bandwidth_1proc"], rk["bandwidth_2proc"]
+    L = ["## 1 rank against 2 ranks (step loop through TS)", "",
+         "Both workers alive, timed in turns, with their bandwidth kernels in the same rounds (1 process; 2 "
+         "processes at once in the 2-rank worker, each over its own part of the operator). Bounds as above; "
+         f"2 ranks: {rk['matmult_bytes_2ranks'] / 1e6:.1f} MB per MatMult (with "
+         f"{rk['traffic_2ranks']['total']['ghosts']} ghosts), {rk['ts_step_bytes_2ranks'] / 1e6:.1f} MB per TS step.", "",
+         "| case | 1 rank ms/step | 2 ranks ms/step | speed-up | bound kernel 1 proc GB/s | 2 procs GB/s | "
+         "bandwidth 2/1 | 1 rank / bound | 2 ranks / 2-process bound | 2 ranks / read-rate figure | 2-rank MatMult ms | "
+         "2-rank MatMult / bound | best ratio |",
+         "|" + "---|" * 13,
+         f"| {rk['case']} | {fmt(rk['ts_1rank_step_s'], 1e3)} | {fmt(rk['ts_2ranks_step_s'], 1e3)} | "
+         f"{sp['median_ratio']:.2f} [{sp['min']:.2f} .. {sp['max']:.2f}] | {b1['defining_kernel']} {fmt(b1['GBps'])} | "
+         f"{b2['defining_kernel']} {fmt(b2['GBps'])} | {rk['bandwidth_2_over_1']:.2f} | "
+         f"{_ratio(vb['ts_1rank_step_s'])} | {_ratio(vb['ts_2ranks_step_s'])} | "
+         f"{vb['ts_2ranks_step_s']['median_ratio_read']:.3f} | {fmt(rk['mult_2ranks_s'], 1e3)} | "
+         f"{_ratio(vb['mult_2ranks_s'])} | {min(v['best_ratio'] for v in vb.values()):.3f} |", "",
+         "Least share of a core a rank had during a timed segment: "
+         + ", ".join(f"{k}: {v:.2f}" for k, v in rk["least_cpu_share"].items() if v is not None)
+         + f"; load average before/after {rk['load_average_before_after']}.", ""]
+    shares = [v for v in rk["least_cpu_share"].values() if v is not None]
+    if shares and min(shares) < 0.8:
+        L += [f"**Contended**: a rank had only {min(shares):.2f} of a core during a timed segment (other "
+              "work on the machine), so this speed-up understates the machine's; re-measure it alone "
+              "with `python -m benchmarks --only ranks` when the machine is idle.", ""]
+    return L
+
+
+def table_run(run) -> list:
+    return ["## 1e6-particle static cuboid (h_ratio 1.5) to tau = 1 on 2 ranks (`sphpetsc.solver.run`)", "",
+            f"{run['particles']} particles + {run['wall_particles']} wall, {run['steps']} steps of {run['dt']:g} s; "
+            f"{len(run['runs'])} runs.", "",
+            "| wall s | solve s | s per step | peak GiB rank 0 | peak GiB rank 1 | peak GiB both |", "|---|---|---|---|---|---|",
+            f"| {fmt(run['wall_s'])} | {fmt(run['solve_s'])} | {fmt(run['solve_per_step_s'])} | "
+            f"{fmt(run['peak_GiB_per_rank'][0])} | {fmt(run['peak_GiB_per_rank'][1])} | {fmt(run['peak_GiB_sum'])} |", "",
+            "Peak = VmHWM of each rank's process (includes the interpreter and libraries: "
+            f"{run['start_GiB_per_rank'][0]:.2f} GiB per rank before the run).", ""]
+
+
 def table(res, quick) -> str:
     L = [f"# Performance{' (quick)' if quick else ''}", "",
          f"{res['machine']['date']}, {res['machine']['cpus']} cores, Python {res['machine']['python']}; "
          f"median [min .. max] of {res['config']['repeats']} rounds unless noted; engines compared are "
          "timed in turns in the same run. `python -m benchmarks" + (" --quick" if quick else "") + "`. "
          f"Load average (1, 5, 15 min) at the start: {res['load_average_at_start']} on a shared machine.", ""]
-    bw = res.get("bandwidth")
-    if bw:
-        L += ["## Memory bandwidth (STREAM triad a = b + s c, numpy)", "",
-              f"{bw['n']:.3g} doubles per array ({bw['array_MB']:.0f} MB); 24 bytes per element.", "",
-              "| | GB/s |", "|---|---|",
-              f"| 1 process (blocked triad: STREAM traffic) | {fmt(bw['one_process_GBps'])} |",
-              f"| 1 process, naive numpy `a = b + s*c` (5 arrays of traffic, counted as 3) | {fmt(bw['one_process_naive_numpy_GBps'])} |",
-              f"| 2 processes at once (total) | {fmt(bw['two_processes_GBps'])} |", ""]
+    if res.get("bandwidth"):
+        L += table_bandwidth(res["bandwidth"])
     if res.get("step_vs_bound"):
-        L += ["## Explicit step against its bandwidth bound (1 rank)", "",
-              "Bound = bytes of a full AIJ MatMult (12 per stored entry + 4 per row + 8 N read + 8 N write) / "
-              "the 1-process triad bandwidth measured in the same rounds. TS step = `ts.solve` over many steps "
-              "(RHS MatMult + source AXPY, pre/post-step hooks and guards) / steps.", "",
-              "| case | rows | stored entries | MB per MatMult | triad GB/s | bound ms | TS step ms | TS / bound | bare MatMult ms | MatMult / bound | MatMult, lexicographic order: ms (/ bound) | scipy loop ms | scipy / TS | TS vs scipy max rel diff |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        for name, c in res["step_vs_bound"].items():
-            if c.get("moving_source"):
-                L.append(f"| {name} (moving beam) | {c['rows']} | {c['nnz']} | {c['matmult_bytes'] / 1e6:.1f} | {fmt(c['triad_GBps'])} | "
-                         f"{c['bound_s'] * 1e3:.3g} | {fmt(c['ts_step_s'], 1e3)} | {c['ts_step_over_bound']['median_ratio']:.3f} "
-                         f"[{c['ts_step_over_bound']['min']:.3f} .. {c['ts_step_over_bound']['max']:.3f}] | "
-                         f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | - | - | - | - |")
-                continue
-            L.append(f"| {name} | {c['rows']} | {c['nnz']} | {c['matmult_bytes'] / 1e6:.1f} | {fmt(c['triad_GBps'])} | "
-                     f"{c['bound_s'] * 1e3:.3g} | {fmt(c['ts_step_s'], 1e3)} | {c['ts_step_over_bound']['median_ratio']:.3f} "
-                     f"[{c['ts_step_over_bound']['min']:.3f} .. {c['ts_step_over_bound']['max']:.3f}] | "
-                     f"{fmt(c['mult_s'], 1e3)} | {c['mult_over_bound']['median_ratio']:.3f} | "
-                     f"{fmt(c['mult_lex_s'], 1e3)} ({c['mult_lex_over_bound']['median_ratio']:.3f}) | {fmt(c['scipy_step_s'], 1e3)} | "
-                     f"{c['scipy_over_ts']:.2f} | {c['agreement']['ts_vs_scipy_max_rel_diff']:.1e} |")
-        L += ["", "TS / bound: ratio of the medians [min .. max of the per-round ratios]. 'Lexicographic order': "
-              "the same operator renumbered with x slowest and z fastest (sphpetsc uses the Morton curve), "
-              "for the locality of the x reads. Least share of a core "
-              "that the worker had during a timed segment (1 = never descheduled; the machine is shared): "
-              + ", ".join(f"{n}: {min(v for v in c['least_cpu_share'].values() if v is not None):.2f}"
-                          for n, c in res["step_vs_bound"].items()) + ".", ""]
+        L += table_steps(res["step_vs_bound"])
     p = res.get("pysph", {})
     if p.get("skipped") != "not selected":
-        L += ["## Against PySPH (1 process each)", ""]
-        if "integrators" in p:
-            L += [f"Case {p['case']}: {p['solid_particles']} solid + {p['wall_particles']} wall particles, "
-                  f"dt {p['dt']:g} s, same particles, h, kernel (Wendland C2 = PySPH WendlandQuintic 3-D), "
-                  "source, explicit Euler. 'static': neighbour lists built once (PySPH's best case); "
-                  "'default': PySPH's EulerIntegrator (re-bins every step).", "",
-                  "| engine | ms per step | PySPH / ours | max rel diff of T (steps) |", "|---|---|---|---|",
-                  f"| sphpetsc (PETSc TS) | {fmt(p['ts_step_s'], 1e3)} | 1 | - |"]
-            for kind, e in p["integrators"].items():
-                sp = e["speedup_of_ts"]
-                L.append(f"| PySPH {p['integrators'][kind]['init'].get('pysph_version', '')} '{kind}' | "
-                         f"{fmt(e['step_s'], 1e3)} | {sp['median_ratio']:.1f} [{sp['min']:.1f} .. {sp['max']:.1f}] | "
-                         f"{e['max_rel_diff']:.1e} ({e['agreement_steps']}) |")
-        else:
-            L.append(f"Skipped: {p.get('skipped', '?')}")
-        L.append("")
-    su = res.get("setup")
-    if su:
-        L += ["## Set-up cost (seconds; max over ranks)", "",
-              "| size | particles (+ wall) | ranks | particles | partition | operator (pairs, rows, PETSc) | set-up total | stability bound |",
-              "|---|---|---|---|---|---|---|---|"]
-        for label, e in su["sizes"].items():
-            for r, ph in e["ranks"].items():
-                L.append(f"| {label} | {e['particles']} (+{e['wall_particles']}) | {r} | {fmt(ph['particles'])} | "
-                         f"{fmt(ph['partition'])} | {fmt(ph['operator'])} | "
-                         f"{fmt(ph['setup'])} | {fmt(ph['stability_bound'])} |")
-        L += ["", "Growth exponent (log-log slope of the medians against particles): " + "; ".join(
-            f"{r} rank(s): set-up {g['setup']:.3f} (operator {g.get('operator', float('nan')):.3f}; "
-            f"with the stability bound {g['setup_plus_stability_bound']:.3f})"
-            for r, g in su["growth_exponent"].items()), ""]
-    rk = res.get("ranks")
-    if rk:
-        sp = rk["speedup_2_over_1"]
-        bwr = rk["bandwidth_2_over_1"]
-        L += ["## 1 rank against 2 ranks (step loop through TS)", "",
-              "Both workers alive, timed in turns; the triads run in the same rounds (1 process, and 2 "
-              "processes at once in the 2-rank worker).", "",
-              "| case | 1 rank ms/step | 2 ranks ms/step | speed-up | triad 1 proc GB/s | triad 2 procs GB/s | bandwidth 2/1 | 2-rank MatMult ms | 2 ranks / 2-process bound |",
-              "|---|---|---|---|---|---|---|---|---|",
-              f"| {rk['case']} | {fmt(rk['ts_1rank_step_s'], 1e3)} | {fmt(rk['ts_2ranks_step_s'], 1e3)} | "
-              f"{sp['median_ratio']:.2f} [{sp['min']:.2f} .. {sp['max']:.2f}] | {fmt(rk['triad_1proc_GBps'])} | "
-              f"{fmt(rk['triad_2proc_GBps'])} | {bwr['median_ratio']:.2f} [{bwr['min']:.2f} .. {bwr['max']:.2f}] | "
-              f"{fmt(rk['mult_2ranks_s'], 1e3)} | {rk['ts_2ranks_over_2proc_bound']:.3f} |", "",
-              "The triad's 2/1 ratio is a guide, not a ceiling: the read-mostly MatMult can draw more from "
-              "two cores than the triad does (last column). "
-              "Least share of a core a rank had during a timed segment: "
-              + ", ".join(f"{k}: {v:.2f}" for k, v in rk["least_cpu_share"].items() if v is not None)
-              + f"; load average before/after {rk['load_average_before_after']}.", ""]
-        shares = [v for v in rk["least_cpu_share"].values() if v is not None]
-        if shares and min(shares) < 0.8:
-            L += [f"**Contended**: a rank had only {min(shares):.2f} of a core during a timed segment (other "
-                  "work on the machine), so this speed-up understates the machine's; re-measure it alone "
-                  "with `python -m benchmarks --only ranks` when the machine is idle.", ""]
-    run = res.get("run_1e6")
-    if run:
-        L += ["## 1e6-particle static cuboid (h_ratio 1.5) to tau = 1 on 2 ranks (`sphpetsc.solver.run`)", "",
-              f"{run['particles']} particles + {run['wall_particles']} wall, {run['steps']} steps of {run['dt']:g} s; "
-              f"{len(run['runs'])} runs.", "",
-              "| wall s | solve s | s per step | peak GiB rank 0 | peak GiB rank 1 | peak GiB both |", "|---|---|---|---|---|---|",
-              f"| {fmt(run['wall_s'])} | {fmt(run['solve_s'])} | {fmt(run['solve_per_step_s'])} | "
-              f"{fmt(run['peak_GiB_per_rank'][0])} | {fmt(run['peak_GiB_per_rank'][1])} | {fmt(run['peak_GiB_sum'])} |", "",
-              "Peak = VmHWM of each rank's process (includes the interpreter and libraries: "
-              f"{run['start_GiB_per_rank'][0]:.2f} GiB per rank before the run).", ""]
+        L += table_pysph(p)
+    if res.get("setup"):
+        L += table_setup(res["setup"])
+    if res.get("ranks"):
+        L += table_ranks(res["ranks"])
+    if res.get("run_1e6"):
+        L += table_run(res["run_1e6"])
     elif not quick and not res.get("partial"):
         L += ["## 1e6-particle run", "", "Not run.", ""]
     L += ["## Targets", "", "| target | threshold | measured | met |", "|---|---|---|---|"]
@@ -606,7 +836,7 @@ def main(argv=None) -> int:
                          "below 2.5 (1.5 before the sections that time 2 processes at once; "
                          "default 300 in full mode, 0 in quick mode)")
     ap.add_argument("--guard-ratio", type=float, default=GUARD_RATIO,
-                    help="quick mode fails above this TS step / bandwidth bound ratio (default 3)")
+                    help=f"quick mode fails above this TS step / bandwidth bound ratio (default {GUARD_RATIO:g})")
     ap.add_argument("--only", default="", help="comma-separated sections: bandwidth,step,pysph,setup,ranks,run")
     args = ap.parse_args(argv)
     cfg = dict(QUICK if args.quick else FULL)
@@ -668,10 +898,10 @@ def main(argv=None) -> int:
     write(args.results, name, res, text)
     print(text)
     log(f"wrote {args.results / name}.json and .md ({res['elapsed_s']:.0f} s)")
-    if args.quick:
-        failed = [t for t in res["targets"] if not t["met"] and "wall time" not in t["target"]]
-        if failed:
-            for t in failed:
-                print(f"REGRESSION: {t['target']}: {t['measured']} (threshold {t['threshold']})", file=sys.stderr)
-            return 1
-    return 0
+    # both modes: a kernel faster than its bound; quick mode also: any other target (the guard)
+    failed = [t for t in res["targets"] if not t["met"] and (
+        t["kind"] == "bound" or (args.quick and "wall time" not in t["target"]))]
+    for t in failed:
+        what = "BOUND VIOLATED" if t["kind"] == "bound" else "REGRESSION"
+        print(f"{what}: {t['target']}: {t['measured']} (threshold {t['threshold']})", file=sys.stderr)
+    return 1 if failed else 0

@@ -14,10 +14,15 @@ line ``@@ {json}`` on stdout (rank 0).  Commands ("op"):
 * ``mult`` ``n``: ``n`` bare ``mat.mult`` calls;
 * ``scipy`` ``steps`` (1 rank): the plain scipy loop ``T = T + dt*(A@T + q)`` on the same matrix;
 * ``pysph_init`` ``integrator`` / ``pysph`` ``steps`` ``integrator`` (1 rank): PySPH on the same
-  particles (benchmarks.performance.pysph_engine), integrator "default" or "static";
+  particles (benchmarks.performance.pysph_engine), one of its PATHS: "evaluator",
+  "evaluator_rebin", "static" or "default";
 * ``compare``: the engines' temperatures against the TS one (each must have taken the same steps);
 * ``lexmult`` ``n`` (1 rank): MatMults of the same operator in slab-lexicographic order;
-* ``triad`` ``n``: the STREAM-style triad (benchmarks.performance.bandwidth) on all ranks at once;
+* ``bound`` [``ws``] [``min_time``]: the bandwidth kernels (C: benchmarks.performance.bandwidth;
+  PETSc: Vec dot, norms, AXPY) on every rank at once, each rank over ``ws`` / ranks bytes, or by
+  default over its own part of the operator's working set (values, indices, offsets, x, y, ghosts);
+* ``traffic`` [``steps``]: the bytes one MatMult and one TS step move (counted below), the step's
+  Vec operations counted from PETSc's own event log over ``steps`` steps;
 * ``reset``: every engine back to T = 0, t = 0;  ``save_T`` ``path``: the TS temperatures (row
   order) to a .npy file;  ``size_info``: particle counts;
 * ``mem``: peak and current resident memory per rank;  ``quit``.
@@ -41,12 +46,36 @@ import scipy.sparse as sp  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 from petsc4py import PETSc  # noqa: E402
 
-from sphpetsc.effects import build_problem  # noqa: E402
+from sphpetsc import simulation  # noqa: E402
 from sphpetsc.geometry import build_particles  # noqa: E402
-from sphpetsc.partition import make_layout  # noqa: E402
 from sphpetsc.scene import load_scene  # noqa: E402
-from sphpetsc.solver import stepper_inputs  # noqa: E402
-from sphpetsc.stepping import Stepper, StepState, stability_bound  # noqa: E402
+from sphpetsc.simulation import set_up  # noqa: E402
+from sphpetsc.stepping import Stepper, StepState  # noqa: E402
+
+from .bandwidth import C_KERNELS, CKernels  # noqa: E402
+
+
+SCALAR = np.dtype(PETSc.ScalarType).itemsize
+INDEX = np.dtype(PETSc.IntType).itemsize
+# (read, written) scalars per local element of one call of each Vec operation, as a lower bound
+# on what it moves: every vector read and every vector written once; the write-allocate read is
+# not counted here (memcpy / memset may avoid it, and the written vector may alias an input).
+# A logged operation missing from this table is reported as uncounted (0 bytes): the count stays
+# a lower bound, so the bound stays a bound.
+VEC_OP_RW = {
+    "VecAXPY": (2, 1), "VecAYPX": (2, 1), "VecAXPBY": (2, 1), "VecWAXPY": (2, 1), "VecAXPBYCZ": (3, 1),
+    "VecCopy": (1, 1), "VecSet": (0, 1), "VecScale": (1, 1), "VecNorm": (1, 0), "VecDot": (2, 0),
+    "VecTDot": (2, 0), "VecPointwiseMult": (2, 1), "VecMax": (1, 0), "VecMin": (1, 0),
+    "VecShift": (1, 1), "VecReciprocal": (1, 1),
+}
+VEC_OP_BYTES = {e: SCALAR * (r + w) for e, (r, w) in VEC_OP_RW.items()}
+# Logged events that are not vector passes of their own (MatMult is counted from the matrix;
+# the scatter's bytes are the ghosts' bytes of the MatMult count).
+NOT_VEC_PASSES = {"MatMult", "TSStep", "TSFunctionEval", "VecScatterBegin", "VecScatterEnd",
+                  "SFPack", "SFUnpack", "SFBcastBegin", "SFBcastEnd", "SFReduceBegin", "SFReduceEnd"}
+PETSC_NORMS = {"petsc_norm1": "NORM_1", "petsc_norm2": "NORM_2", "petsc_norminf": "INFINITY"}
+OTHER_EVENTS = ["MatMultAdd", "VecMAXPY", "VecMDot", "VecReduceArith", "VecReduceComm", "VecSetRandom",
+                "VecNormalize", "VecSwap", "VecAssemblyBegin", "VecAssemblyEnd", "MatMultTranspose"]
 
 
 def memory_kib() -> dict:
@@ -61,66 +90,41 @@ def memory_kib() -> dict:
 
 
 class Case:
-    """One scene built as the solver builds it; the matrix is A = M^-1 L (explicit form)."""
+    """One scene set up by the solver's own set-up (sphpetsc.simulation.set_up), explicit form: the
+    matrix is A = M^-1 L.  The worker chooses its own dt, so the set-up does not refuse one."""
 
     def __init__(self, scene, comm, keep_csr: bool):
         self.scene, self.comm = scene, comm
-        size, rank = comm.size, comm.rank
-        comm.Barrier()
-        t0 = time.perf_counter()
-        particles = build_particles(scene)
-        t1 = time.perf_counter()
-        layout = make_layout(particles, size, rank)
-        t2 = time.perf_counter()
-        problem = build_problem(scene, particles, layout, comm)    # pairs, rows, PETSc matrix (streamed)
-        t3 = time.perf_counter()
-        heat_cap = particles.heat_capacity[layout.owned]
-        mat = problem.operator.mat
+        sim = set_up(scene, ts_type="euler", comm=comm, allow_unstable=True)
+        t = sim.timings
+        # the benchmark's set-up: particles .. PETSc assembly (the stability bound is timed apart)
+        self.timings = {"particles": t["particles"], "partition": t["partition"], "operator": t["problem"],
+                        "stability_bound": t["stability_bound"],
+                        "setup": t["particles"] + t["partition"] + t["problem"]}
+        self.sim, self.particles, self.layout, self.problem = sim, sim.particles, sim.layout, sim.problem
+        self.mat, self.M, self.bound = sim.problem.operator.mat, sim.heat_capacity, sim.bound
+        self.heat_cap = sim.heat_capacity.getArray(readonly=True)
         self.csr = None
         if keep_csr:                          # the same scaled matrix, for the scipy loop (a copy)
-            ia, ja, va = mat.getValuesCSR()
-            self.csr = sp.csr_matrix((va, ja, ia), shape=(layout.n_local, layout.n_global))
-        t4 = time.perf_counter()
-        M = mat.createVecLeft()
-        M.setArray(heat_cap)
-        t5 = time.perf_counter()
-        bound = stability_bound(mat, M, scaled=True, gershgorin=problem.operator.gershgorin)
-        t6 = time.perf_counter()
-        local = {"particles": t1 - t0, "partition": t2 - t1, "operator": t3 - t2,
-                 "stability_bound": t6 - t5, "setup": t3 - t0}   # particles .. operator (scipy copy excluded)
-        self.timings = {k: comm.allreduce(v, op=MPI.MAX) for k, v in local.items()}
-        self.particles, self.layout, self.problem = particles, layout, problem
-        self.mat, self.M, self.heat_cap, self.bound = mat, M, heat_cap, bound
-        info = mat.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)
+            ia, ja, va = self.mat.getValuesCSR()
+            self.csr = sp.csr_matrix((va, ja, ia), shape=(self.layout.n_local, self.layout.n_global))
+        info = self.mat.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)
         self.nnz = int(info["nz_used"])
-        self.n = layout.n_global
-        self.pairs = comm.allreduce(problem.pairs)
+        self.n = self.layout.n_global
+        self.pairs = comm.allreduce(self.problem.operator.pairs)
 
     def info(self) -> dict:
         return {"rows": self.n, "wall_particles": int(self.particles.n - self.particles.n_solid),
                 "nnz": self.nnz, "nnz_per_row": self.nnz / self.n, "pairs": self.pairs,
                 "dt_stable": self.bound.dt_stable, "ranks": self.comm.size,
-                "moving_source": bool(self.scene.has_laser and self.problem.beam is not None
-                                      and self.problem.beam.moving),
-                "lattice": list(self.scene.lattice_shape), "h_ratio": self.scene.sph.h_ratio}
+                "moving_source": any(getattr(term, "moving", False) for term in self.problem.terms),
+                "lattice": list(self.scene.lattice_shape), "h_ratio": self.scene.sph.h_ratio,
+                "sph": self.scene.to_dict()["sph"], "effects": [name for name, _ in self.problem.effects]}
 
 
 def make_stepper(case: Case, dt: float) -> Stepper:
-    """The Stepper exactly as sphpetsc.solver builds it for an explicit run."""
-    scene, comm, problem = case.scene, case.comm, case.problem
-    source, wall_diag = stepper_inputs(problem, case.M)
-    hc = case.heat_cap
-    min_cap = comm.allreduce(float(hc.min()) if hc.size else math.inf, op=MPI.MIN)
-    t_wall = scene.boundary.temperature if scene.boundary.dirichlet else 0.0
-
-    def temperature_bound(state):
-        energy_in = state.deposited_J + max(0.0, -state.boundary_J)
-        return abs(t_wall) + 2.0 * energy_in / min_cap + 1e-12
-
-    stepper = Stepper(comm=comm, mat=case.mat, heat_capacity=case.M, source=source,
-                      wall_diag=wall_diag, wall_temperature=t_wall, ts_type="euler", dt=dt,
-                      explicit_scaled=True, temperature_bound=temperature_bound, progress=None,
-                      boundary_rule="left")
+    """The Stepper exactly as the solver builds it for an explicit run (simulation.make_stepper)."""
+    stepper = simulation.make_stepper(case.scene, case.problem, case.M, "euler", dt, case.comm)
     T = case.M.duplicate()
     T.set(0.0)
     stepper.start(T)
@@ -136,7 +140,8 @@ class Worker:
         self.steps = {"ts": 0, "scipy": 0}
         self.T_scipy = None
         self.pysph = {}
-        self._triad = None
+        self._traffic = None
+        self._bench = None
         if args.no_build:
             return
         self.case = Case(self.scene, comm, keep_csr=comm.size == 1 and not args.no_scipy)
@@ -235,24 +240,138 @@ class Worker:
                 np.max(np.abs(Tp[sel] - T[sel]) / np.abs(T[sel])))
         return out
 
-    def op_triad(self, n, repeats=1):
-        """The blocked numpy triad on every rank at once (benchmarks.performance.bandwidth); bandwidth of all
-        ranks together = bytes moved by all / the slowest rank's time, best of ``repeats``."""
-        from .bandwidth import Triad
-        if self._triad is None or self._triad.n != n:
-            self._triad = None
-            self._triad = Triad(n)
-            self._triad.blocked()
-        best, frac = math.inf, 1.0
-        for _ in range(repeats):
+    # -- bytes and bandwidth kernels (the bound) ------------------------------------------
+    def _matmult_traffic(self) -> dict:
+        """The bytes one MatMult moves on this rank, as a lower bound: each stored entry's value
+        and column index once; the row offsets (the off-diagonal block's, on > 1 rank, counted
+        only over its non-empty rows); x read once (the assumption: the x values a block of
+        rows needs stay in cache while the block runs, which the Morton order makes plausible);
+        y written by the row loop with ordinary stores, so with its write-allocate; each ghost
+        value landing once in the local ghost vector.  MPI's own buffer copies and the second
+        pass over y by the off-diagonal block are not counted."""
+        if self._traffic is None:
+            mat, comm = self.case.mat, self.comm
+            n = mat.getLocalSize()[0]
+            nnz = int(mat.getInfo(PETSc.Mat.InfoType.LOCAL)["nz_used"])
+            nnz_off = ghosts = rows_off = 0
+            if comm.size > 1:
+                r0, r1 = mat.getOwnershipRange()
+                ia, ja, _ = mat.getValuesCSR()
+                off = (ja < r0) | (ja >= r1)
+                cum = np.concatenate([[0], np.cumsum(off)])
+                nnz_off = int(cum[-1])
+                ghosts = int(np.unique(ja[off]).size)
+                rows_off = int(np.count_nonzero(cum[ia[1:]] - cum[ia[:-1]]))
+                del ia, ja, off, cum
+            terms = {"entries": (SCALAR + INDEX) * nnz,
+                     "row_offsets": INDEX * (n + 1) + (INDEX * (rows_off + 1) if comm.size > 1 else 0),
+                     "x_read": SCALAR * n, "y_write_and_allocate": 2 * SCALAR * n, "ghosts": SCALAR * ghosts}
+            self._traffic = {"rows": n, "nnz": nnz, "nnz_offdiag": nnz_off, "ghosts": ghosts,
+                             "offdiag_rows": rows_off, "matmult_terms": terms,
+                             "matmult_bytes": sum(terms.values()),
+                             # all but y's own store (its write-allocate is a read)
+                             "matmult_read_bytes": sum(terms.values()) - SCALAR * n,
+                             # distinct bytes touched: the working set of the bandwidth kernels
+                             "footprint_bytes": sum(terms.values()) - SCALAR * n}
+        return self._traffic
+
+    def _step_ops(self, steps: int) -> dict:
+        """Calls per step of each PETSc event over ``steps`` TS steps, from PETSc's event log
+        (started here: the timed segments before it ran without it)."""
+        PETSc.Log.begin()
+        names = sorted(set(VEC_OP_BYTES) | NOT_VEC_PASSES | set(OTHER_EVENTS))
+        events = {e: PETSc.Log.Event(e) for e in names}
+        before = {e: ev.getPerfInfo()["count"] for e, ev in events.items()}
+        self.op_ts(steps)
+        return {e: (ev.getPerfInfo()["count"] - before[e]) / steps for e, ev in events.items()
+                if ev.getPerfInfo()["count"] != before[e]}
+
+    def op_traffic(self, steps=3):
+        """Bytes of one MatMult and one TS step, per rank and in all (see _matmult_traffic and
+        VEC_OP_BYTES): a TS step = its MatMults + its logged Vec passes over the local rows."""
+        loc = dict(self._matmult_traffic())
+        ops = self._step_ops(steps)
+        n, mults = loc["rows"], ops.get("MatMult", 0)
+        vec = {e: round(c * VEC_OP_BYTES[e] * n) for e, c in ops.items() if e in VEC_OP_BYTES}
+        vec_read = sum(round(c * SCALAR * VEC_OP_RW[e][0] * n) for e, c in ops.items() if e in VEC_OP_RW)
+        loc["ts_step_vec_bytes"] = sum(vec.values())
+        loc["ts_step_bytes"] = round(mults * loc["matmult_bytes"]) + loc["ts_step_vec_bytes"]
+        loc["ts_step_read_bytes"] = round(mults * loc["matmult_read_bytes"]) + vec_read
+        per_rank = self.comm.gather(loc, root=0)
+        uncounted = {e: c for e, c in ops.items() if e not in VEC_OP_BYTES and e not in NOT_VEC_PASSES}
+        total = None
+        if self.comm.rank == 0:
+            total = {k: sum(r[k] for r in per_rank) for k in loc if isinstance(loc[k], (int, float))}
+            total["matmult_terms"] = {k: sum(r["matmult_terms"][k] for r in per_rank)
+                                      for k in loc["matmult_terms"]}
+        return {"per_rank": per_rank, "total": total, "step_events_per_step": ops,
+                "vec_op_bytes_per_element": {e: VEC_OP_BYTES[e] for e in vec},
+                "uncounted_events": uncounted, "index_bytes": INDEX, "scalar_bytes": SCALAR}
+
+    def _bench_kernels(self, ws_rank: float) -> dict:
+        """name -> (one timed pass, bytes it moves, of them read) over a buffer of ws_rank bytes
+        on this rank (kept for the next call of the same size): the C kernels and PETSc's Vec
+        kernels on sequential Vecs that share the buffer."""
+        if self._bench is not None and self._bench[0] == int(ws_rank):
+            return self._bench[1]
+        self._bench = None                                # free the old buffer first
+        ck = CKernels(ws_rank)
+        buf, n = ck.buf, ck.n
+        h = n // 2
+        whole, xa, xb = (PETSc.Vec().createWithArray(a, comm=PETSc.COMM_SELF)
+                         for a in (buf, buf[:h], buf[h:2 * h]))
+
+        def timed(f, invalidate=None):
+            def call():
+                if invalidate is not None:
+                    invalidate.stateIncrease()       # PETSc caches a norm until the Vec changes
+                t0 = time.perf_counter()
+                f()
+                return time.perf_counter() - t0
+            return call
+        kernels = {name: (lambda name=name: ck.run(name), ck.bytes(name), ck.read_bytes(name))
+                   for name in C_KERNELS}
+        kernels["petsc_dot"] = (timed(lambda: xa.dot(xb)), 2 * SCALAR * h, 2 * SCALAR * h)
+        for name, kind in PETSC_NORMS.items():
+            norm = getattr(PETSc.NormType, kind)
+            kernels[name] = (timed(lambda norm=norm: whole.norm(norm), whole), SCALAR * n, SCALAR * n)
+        # y += 1e-300 x leaves y as it is (1 + 1e-300 == 1), and alpha = 0 would return at once
+        kernels["petsc_axpy"] = (timed(lambda: xb.axpy(1e-300, xa)), 3 * SCALAR * h, 2 * SCALAR * h)
+        self._bench = (int(ws_rank), kernels, ck)
+        return kernels
+
+    def _collective_calls(self, call, min_time: float, min_calls: int) -> list:
+        """Every rank calls at once (a barrier before each call); seconds of the slowest rank per
+        call.  A first call warms up (and brings a working set that fits into cache); the number
+        of calls is decided from its time, which is the same on every rank."""
+        def one():
             self.comm.Barrier()
-            c0 = time.process_time()
-            t_own = self._triad.blocked()
-            frac = min(frac, (time.process_time() - c0) / t_own)
-            t = self.comm.allreduce(t_own, op=MPI.MAX)
-            best = min(best, t)
-        return {"GBps": self.comm.size * self._triad.bytes / best / 1e9, "time_s": best,
-                "processes": self.comm.size, "cpu_fraction_min": self.comm.allreduce(frac, op=MPI.MIN)}
+            t = call()
+            return self.comm.allreduce(t, op=MPI.MAX)
+        first = one()
+        k = max(min_calls, min(10000, math.ceil(min_time / max(first, 1e-9))))
+        return [one() for _ in range(k)]
+
+    def op_bound(self, ws=None, min_time=0.1, min_calls=3):
+        """Every bandwidth kernel on all ranks at once.  Each rank's working set: ``ws`` / ranks
+        bytes, or by default its own part of the operator's footprint.  GB/s of a call = bytes
+        of all ranks / the slowest rank's time; per kernel the best call (a bound takes the most
+        optimistic figure) and the median call."""
+        ws_rank = self._matmult_traffic()["footprint_bytes"] if ws is None else float(ws) / self.comm.size
+        out = {}
+        for name, (call, nbytes, nread) in self._bench_kernels(ws_rank).items():
+            times = self._collective_calls(call, min_time, min_calls)
+            total = self.comm.allreduce(nbytes)
+            out[name] = {"best": total / min(times) / 1e9,
+                         "median_call": total / float(np.median(times)) / 1e9,
+                         "bytes": total, "read_bytes": self.comm.allreduce(nread), "calls": len(times)}
+        ck = self._bench[2]
+        rates = {"total": {k: v["best"] for k, v in out.items()},
+                 "read": {k: v["best"] * v["read_bytes"] / v["bytes"] for k, v in out.items()}}
+        return {"rates": rates, "detail": out,
+                "fastest": max(out, key=lambda k: out[k]["best"]), "processes": self.comm.size,
+                "ws_bytes_per_rank": self.comm.gather(ck.ws_bytes, root=0),
+                "ws_bytes_total": self.comm.allreduce(ck.ws_bytes), "build": ck.build_info}
 
     def op_reset(self):
         """Every engine back to T = 0 at t = 0 (for an agreement check after timing rounds)."""
