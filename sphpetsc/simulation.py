@@ -81,11 +81,11 @@ def time_step(scene, ts_type, bound, allow_unstable=False) -> float:
     if dt == "auto":
         spot = 0.1 * scene.laser.w0 / scene.velocity if scene.has_laser and scene.velocity > 0 else None
         dt = auto_time_step(ts_type, bound.dt_stable, scene.time_of_tau(1.0), spot)
-    opts = PETSc.Options()
+    opts, key = PETSc.Options(), "run.dt"
     if opts.hasName("ts_time_step"):
-        dt = opts.getReal("ts_time_step")
+        dt, key = opts.getReal("ts_time_step"), "-ts_time_step"
     if is_explicit(ts_type) and dt > bound.dt_stable and not allow_unstable:
-        raise SceneError(f"run.dt: {dt:.4g} s exceeds the explicit stability limit dt_stable = "
+        raise SceneError(f"{key}: {dt:.4g} s exceeds the explicit stability limit dt_stable = "
                          f"{bound.dt_stable:.4g} s of this operator; use a smaller dt, run.dt = \"auto\", "
                          "an implicit -ts_type (beuler, bdf, cn), or --allow-unstable")
     return min(dt, scene.end_time)

@@ -65,6 +65,19 @@ def test_a_kernel_faster_than_its_bound_fails_the_suite():
         assert bound and not bound[0]["met"], bound        # 0.5 s < 10 GB / 12 GB/s
 
 
+def test_the_read_ceiling_binds_a_read_dominated_kernel():
+    """Two measured ceilings: all bytes at the fastest bandwidth (here c_copy's 20 GB/s: reads and
+    writes), reads at the fastest read rate (c_sum's 10 GB/s).  A kernel of 10 GB, 9 GB of them read,
+    cannot take less than 0.9 s, so 0.7 s beats the bound, which the all-bytes ceiling alone (0.5 s)
+    would not show."""
+    rates = [{"total": {"c_sum": 10.0, "c_copy": 20.0}, "read": {"c_sum": 10.0, "c_copy": 20.0 / 3}}] * 2
+    bw = suite.kernel_rounds(rates)
+    vb = suite.versus_bound([0.7, 0.8], 10e9, bw, read_bytes=9e9)
+    assert vb["binding_ceiling"] == "reads" and vb["bound_s"] == 0.9 and vb["beats_bound"]
+    assert vb["all_bytes_ratio"] == 0.75 / 0.5
+    assert not suite.versus_bound([0.95], 10e9, bw, read_bytes=9e9)["beats_bound"]
+
+
 def test_quick_benchmarks(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.run([sys.executable, "-m", "benchmarks", "--quick", "--results", str(tmp_path)],

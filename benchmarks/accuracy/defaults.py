@@ -24,7 +24,10 @@ from sphpetsc.scene import load_scene
 
 from ..common import ROOT, record, run_command
 
-CASES = ("static-cuboid", "neumann-cuboid", "moving-cuboid", "caustic-cuboid", "hemisphere")
+# (case, overrides): every built-in case at its own resolution, and a coarse lattice that shows what
+# the fourth-order Laplacian's undershoot can be away from the built-in resolutions
+CASES = (("static-cuboid", ()), ("neumann-cuboid", ()), ("moving-cuboid", ()), ("caustic-cuboid", ()),
+         ("hemisphere", ()), ("static-cuboid", ("particles.per_side=11", "run.end_tau=1")))
 CANDIDATES = {
     "paper (plain, h 2.5)": ["sph.method='paper'"],
     "accurate, standard Laplacian": ["sph.method='accurate'", "sph.laplacian='standard'"],
@@ -50,27 +53,28 @@ def sph_run(case, overrides):
         return summary, x[top]
 
 
-def fem_centre(case, point):
+def fem_centre(case, extra, point):
     """The FEM reference (P2, default mesh) at the SPH beam-centre particle, at the end of the run."""
-    r = fem_solve(load_scene(case), order=2, level=0, probe_points=np.asarray(point)[:, None])
+    r = fem_solve(load_scene(case, list(extra)), order=2, level=0, probe_points=np.asarray(point)[:, None])
     return float(r.probe_values[-1, 0])
 
 
 def main(argv=None):
     rows = []
-    for case in CASES:
-        for label, over in CANDIDATES.items():
+    for case, extra in CASES:
+        for label, candidate in CANDIDATES.items():
+            over = [*extra, *candidate]
             s, top = sph_run(case, over)
             e = s.get("error_vs_analytic") or {}
             low = s["maximum_principle"]["lowest"]
-            rows.append({"case": case, "candidate": label, "sph": s["scene"]["sph"], "particles": s["particles"],
+            rows.append({"case": case + (f" ({', '.join(extra)})" if extra else ""), "candidate": label, "sph": s["scene"]["sph"], "particles": s["particles"],
                          "end_tau": s["end_tau"], "eq10_max": e.get("max"), "eq10_tau_of_max": e.get("tau_of_max"),
                          "centre_T": s["beam_centre_history"][-1]["T"], "centre_x": top.tolist(),
                          "min_over_max": low["min_over_max"], "cost_s": s["timings_s"]["setup"] + s["timings_s"]["solve"]})
             print(f"  {case} {label}: eq10 {e.get('max')}, undershoot {low['min_over_max']:.2e}", flush=True)
         if load_scene(case).has_laser and e.get("max") is None:
             for r in rows[-len(CANDIDATES):]:
-                r["centre_fem"] = fem_centre(case, r["centre_x"])
+                r["centre_fem"] = fem_centre(case, extra, r["centre_x"])
                 r["centre_vs_fem_pct"] = 100 * (r["centre_T"] - r["centre_fem"]) / r["centre_fem"]
     lines = ["# The defaults' evidence: every built-in case, the paper's method and the accurate candidates", "",
              "`python -m benchmarks.accuracy.defaults` (1 rank, each case's own resolution and run length). "

@@ -86,7 +86,7 @@ QUICK = {
 # process shares that cache): two quick runs on a lightly loaded machine put its step at 2.7
 # and 4.7 times its bound.  The guard leaves room for that noise, so it catches a step that got
 # several times slower, not a small regression (the full run's ratios are the measurement).
-GUARD_RATIO = 8.0
+GUARD_RATIO = 10.0       # quick mode: the in-cache 41 x 41 x 21 step measured 2.7 ... 4.7 x its bound (noisy); a gross regression guard
 AGREEMENT_TOL = 1e-10
 
 
@@ -111,26 +111,39 @@ def kernel_rounds(per_round: list) -> dict:
     return {**_fastest([r["total"] for r in per_round]), "read": _fastest([r["read"] for r in per_round])}
 
 
+def _ceiling(nbytes, read_bytes, total_GBps, read_GBps):
+    """The time no kernel can beat: all its bytes at the fastest rate any kernel moved bytes, and its
+    reads at the fastest rate any kernel read (one core's reads are capped apart from its writes: a
+    kernel that reads and writes, AXPY, moves more bytes/s than one that only reads)."""
+    t = np.asarray(nbytes / (np.asarray(total_GBps) * 1e9))
+    if read_bytes is not None:
+        t = np.maximum(t, read_bytes / (np.asarray(read_GBps) * 1e9))
+    return t
+
+
 def versus_bound(times, nbytes: float, bw: dict, read_bytes: float | None = None) -> dict:
-    """A kernel's per-round times against its bound (bytes / the fastest kernel's bandwidth, in
-    the same rounds).  median_ratio: ratio of the medians; min/max: of the per-round ratios;
-    best_ratio: the kernel's best time / the bytes over the best bandwidth of any kernel in any
-    round.  best_ratio < 1 means the kernel beat its bound: then the bound is wrong.
-    read_rate_s (informative, not checked): the read bytes / the fastest read rate of any kernel;
-    one core's reads are what limit a read-dominated MatMult, and its few writes come on top."""
+    """A kernel's per-round times against its bound, the larger of two measured ceilings (_ceiling):
+    bytes / the fastest bandwidth of any kernel, read bytes / the fastest read rate of any kernel, in
+    the same rounds.  median_ratio: ratio of the medians; min/max: of the per-round ratios;
+    best_ratio: the kernel's best time / the bound from the best rates of any round.  best_ratio < 1
+    means the kernel beat its bound: then the bound is wrong.  all_bytes_ratio (informative): against
+    the all-bytes ceiling alone."""
     t = np.asarray(times, dtype=float)
-    bound = nbytes / (bw["GBps"]["median"] * 1e9)
-    best_bound = nbytes / (bw["best_GBps"] * 1e9)
-    per_round = t / (nbytes / (np.asarray(bw["per_round_fastest_GBps"]) * 1e9))
+    rd = bw["read"]
+    bound = float(_ceiling(nbytes, read_bytes, bw["GBps"]["median"], rd["GBps"]["median"]))
+    best_bound = float(_ceiling(nbytes, read_bytes, bw["best_GBps"], rd["best_GBps"]))
+    per_round = t / _ceiling(nbytes, read_bytes, bw["per_round_fastest_GBps"], rd["per_round_fastest_GBps"])
     best_ratio = float(t.min() / best_bound)
-    out = {"bytes": nbytes, "bound_s": bound, "best_bound_s": best_bound,
+    all_bytes = nbytes / (bw["GBps"]["median"] * 1e9)
+    binding = ("reads" if read_bytes is not None and read_bytes / (rd["GBps"]["median"] * 1e9) >= all_bytes
+               else "all bytes")
+    out = {"bytes": nbytes, "read_bytes": read_bytes, "bound_s": bound, "best_bound_s": best_bound,
+           "binding_ceiling": binding,
            "median_ratio": float(np.median(t)) / bound, "min": float(per_round.min()),
            "max": float(per_round.max()), "per_round": per_round.tolist(),
            "best_ratio": best_ratio, "beats_bound": best_ratio < 1.0,
+           "all_bytes_ratio": float(np.median(t)) / all_bytes,
            "effective_GBps": nbytes / float(np.median(t)) / 1e9}
-    if read_bytes is not None:
-        rt = read_bytes / (bw["read"]["GBps"]["median"] * 1e9)
-        out.update(read_bytes=read_bytes, read_rate_s=rt, median_ratio_read=float(np.median(t)) / rt)
     return out
 
 
@@ -615,10 +628,12 @@ def targets(res, quick, guard=None):
 
 
 BOUND_TEXT = (
-    "Bound = the bytes a kernel moves / the fastest bandwidth that any of the compiled kernels "
-    "(the table above; C -O3 -march=native, and PETSc's Vec kernels) reached in the same worker and the same "
-    "rounds, over the operator's own working set (its footprint: values, indices, row offsets, x, y), so "
-    "that an operator the last-level cache can hold gets a cache-level bound. Bytes of a MatMult, a lower "
+    "Bound = the larger of two ceilings measured by the compiled kernels (the table above; C -O3 "
+    "-march=native, and PETSc's Vec kernels) in the same worker and the same rounds, over the operator's "
+    "own working set (its footprint: values, indices, row offsets, x, y), so that an operator the "
+    "last-level cache can hold gets a cache-level bound: the kernel's read bytes / the fastest rate at "
+    "which any kernel read (its reads alone; for the read-dominated MatMult this one binds), and all its "
+    "bytes / the fastest bandwidth of any kernel (AXPY's, whose writes come on top of its reads). Bytes of a MatMult, a lower "
     "bound on its traffic: 8 (value) + 4 (column index) per stored entry, 4 per row offset, x read once "
     "(8 per row; the assumption: the x entries a block of rows needs stay in cache while it runs), y "
     "written (8 per row) with ordinary stores, so with its write-allocate (8 per row); on 2 ranks also the "
@@ -676,7 +691,7 @@ def table_steps(steps) -> list:
                     for e, c in tr["step_events_per_step"].items() if e in tr["vec_op_bytes_per_element"])
     L = ["## Explicit step against its bandwidth bound (1 rank)", "", BOUND_TEXT.format(vec_ops=ops), "",
          "| case | rows | stored entries | working set MB | MB per MatMult | MB per TS step | bound kernel GB/s | "
-         "TS bound ms | TS step ms | TS / bound | TS / read-rate figure (fastest reads GB/s) | MatMult ms | MatMult / bound | "
+         "TS bound ms | TS step ms | TS / bound | TS / all-bytes ceiling (fastest kernel GB/s) | MatMult ms | MatMult / bound | "
          "MatMult, lexicographic order: ms (/ bound) | scipy loop ms (/ bound) | scipy / TS | best ratio | "
          "TS vs scipy max rel diff |", "|" + "---|" * 18]
     for name, c in steps.items():
@@ -687,19 +702,18 @@ def table_steps(steps) -> list:
         L.append(f"| {name}{' (moving beam)' if c.get('moving_source') else ''} | {c['rows']} | {c['nnz']} | "
                  f"{c['footprint_bytes'] / 1e6:.1f}{' (fits the LLC)' if c.get('fits_last_level_cache') else ''} | "
                  f"{c['matmult_bytes'] / 1e6:.1f} | {c['ts_step_bytes'] / 1e6:.1f} | "
-                 f"{bw['defining_kernel']} {fmt(bw['GBps'])} | {vb['ts_step_s']['bound_s'] * 1e3:.3g} | "
+                 f"reads: {bw['read']['defining_kernel']} {fmt(bw['read']['GBps'])} | "
+                 f"{vb['ts_step_s']['bound_s'] * 1e3:.3g} | "
                  f"{fmt(c['ts_step_s'], 1e3)} | {_ratio(vb['ts_step_s'])} | "
-                 f"{vb['ts_step_s']['median_ratio_read']:.3f} ({bw['read']['defining_kernel']} "
-                 f"{bw['read']['GBps']['median']:.3g}) | "
+                 f"{vb['ts_step_s']['all_bytes_ratio']:.3f} ({bw['defining_kernel']} "
+                 f"{bw['GBps']['median']:.3g}) | "
                  f"{fmt(c['mult_s'], 1e3)} | {_ratio(vb['mult_s'])} | {lex} | {sci} | "
                  f"{'-' if c['scipy_over_ts'] is None else format(c['scipy_over_ts'], '.2f')} | "
                  f"{min(v['best_ratio'] for v in vb.values()):.3f} | {'-' if diff is None else format(diff, '.1e')} |")
-    return L + ["", "'Read-rate figure' (informative, not checked): the step's read bytes (all but y's and the "
-                "vectors' own stores) / the fastest read rate of any kernel, its reads alone (a write-allocate "
-                "is a read). One core reads at about the same rate whatever it also writes, and its writes come "
-                "on top, so a kernel that reads and writes (AXPY) shows more bytes/s than one that only reads; "
-                "the MatMult only reads, so this figure is the closer one to what limits it, but kernels "
-                "with more concurrent streams than ours could read faster, so it is not held as a bound. "
+    return L + ["", "Read bytes: all but y's and the vectors' own stores (a write-allocate is a read). The "
+                "'bound kernel' column names the fastest reader, whose ceiling binds for every case here; "
+                "the all-bytes ceiling alone (informative) is looser because a core's writes come on top of "
+                "its reads. "
                 "'Lexicographic order': the same operator renumbered with x slowest and z fastest (sphpetsc "
                 "uses the Morton curve), for the locality of the x reads. Least share of a core that the "
                 "worker had during a timed segment (1 = never descheduled; the machine is shared): "
@@ -721,8 +735,8 @@ def table_pysph(p) -> list:
           "1 process against 1 process). The PySPH paths (benchmarks.performance.pysph_engine):", ""]
     for kind, e in p["integrators"].items():
         L.append(f"* '{kind}': {e['init'].get('path', '')}")
-    L += ["", f"Our TS step here: {_ratio(vb)} times its bound ({vb['bound_s'] * 1e3:.3g} ms, "
-          f"{p['bandwidth']['defining_kernel']} at {p['footprint_bytes'] / 1e6:.1f} MB).", "",
+    L += ["", f"Our TS step here: {_ratio(vb)} times its bound ({vb['bound_s'] * 1e3:.3g} ms, the "
+          f"{vb['binding_ceiling']} ceiling at {p['footprint_bytes'] / 1e6:.1f} MB).", "",
           "| engine | ms per step | PySPH / ours | max rel diff of T (steps) |", "|---|---|---|---|",
           f"| sphpetsc (PETSc TS) | {fmt(p['ts_step_s'], 1e3)} | 1 | - |"]
     for kind, e in p["integrators"].items():
@@ -755,15 +769,16 @@ def table_ranks(rk) -> list:
          "processes at once in the 2-rank worker, each over its own part of the operator). Bounds as above; "
          f"2 ranks: {rk['matmult_bytes_2ranks'] / 1e6:.1f} MB per MatMult (with "
          f"{rk['traffic_2ranks']['total']['ghosts']} ghosts), {rk['ts_step_bytes_2ranks'] / 1e6:.1f} MB per TS step.", "",
-         "| case | 1 rank ms/step | 2 ranks ms/step | speed-up | bound kernel 1 proc GB/s | 2 procs GB/s | "
-         "bandwidth 2/1 | 1 rank / bound | 2 ranks / 2-process bound | 2 ranks / read-rate figure | 2-rank MatMult ms | "
+         "| case | 1 rank ms/step | 2 ranks ms/step | speed-up | fastest reader 1 proc GB/s | 2 procs GB/s | "
+         "bandwidth 2/1 | 1 rank / bound | 2 ranks / 2-process bound | 2 ranks / all-bytes ceiling | 2-rank MatMult ms | "
          "2-rank MatMult / bound | best ratio |",
          "|" + "---|" * 13,
          f"| {rk['case']} | {fmt(rk['ts_1rank_step_s'], 1e3)} | {fmt(rk['ts_2ranks_step_s'], 1e3)} | "
-         f"{sp['median_ratio']:.2f} [{sp['min']:.2f} .. {sp['max']:.2f}] | {b1['defining_kernel']} {fmt(b1['GBps'])} | "
-         f"{b2['defining_kernel']} {fmt(b2['GBps'])} | {rk['bandwidth_2_over_1']:.2f} | "
+         f"{sp['median_ratio']:.2f} [{sp['min']:.2f} .. {sp['max']:.2f}] | "
+         f"{b1['read']['defining_kernel']} {fmt(b1['read']['GBps'])} | "
+         f"{b2['read']['defining_kernel']} {fmt(b2['read']['GBps'])} | {rk['bandwidth_2_over_1']:.2f} | "
          f"{_ratio(vb['ts_1rank_step_s'])} | {_ratio(vb['ts_2ranks_step_s'])} | "
-         f"{vb['ts_2ranks_step_s']['median_ratio_read']:.3f} | {fmt(rk['mult_2ranks_s'], 1e3)} | "
+         f"{vb['ts_2ranks_step_s']['all_bytes_ratio']:.3f} | {fmt(rk['mult_2ranks_s'], 1e3)} | "
          f"{_ratio(vb['mult_2ranks_s'])} | {min(v['best_ratio'] for v in vb.values()):.3f} |", "",
          "Least share of a core a rank had during a timed segment: "
          + ", ".join(f"{k}: {v:.2f}" for k, v in rk["least_cpu_share"].items() if v is not None)
