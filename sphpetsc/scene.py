@@ -444,7 +444,7 @@ def _apply_override(doc: dict, key: str, value: Any) -> None:
 # (mirror ghosts on a declared flat body, tangent-plane ghosts on a detected curved one), and the
 # fourth-order Laplacian on the cuboids (3.2 -> 1.15 % at 31 per side; its undershoot, the price of
 # its negative weights, stays below 1.1e-11 of max T on every built-in case) but not on the
-# hemisphere, where it moves the beam centre away from the FEM reference (-0.5 -> -5.7 %).
+# hemisphere, where the beam centre against the FEM reference goes from +2.3 % to -3.1 %.
 # "paper": the paper's plain SPH.
 METHOD_DEFAULTS = {
     "paper": {"cuboid": (2.5, "none", "standard"), "hemisphere": (2.5, "none", "standard")},
