@@ -20,7 +20,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import solver
-from .cli_args import command_line, usage_exit
+from .cli_args import CROSS_CHECK_COMMANDS, command_line, usage_exit
 from .errors import SceneError
 from .scene import builtin_cases, load_scene
 from .stepping import known_ts_types
@@ -28,7 +28,8 @@ from .stepping import known_ts_types
 USAGE = """usage: python -m sphpetsc [run] CASE [--set key=value ...] [--out DIR] [--allow-unstable]
                           [--force] [--no-fields] [--plots] [--quiet] [PETSc options, e.g. -ts_type beuler]
        python -m sphpetsc cases
-       python -m crosscheck compare|study ...   (SPH against the FEM reference and the analytic solution)"""
+       python -m sphpetsc compare|study ...     (= python -m crosscheck compare|study: SPH against the FEM
+                                                reference and the analytic solution)"""
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -141,7 +142,7 @@ def main(argv=None, petsc_args=None) -> int:
     try:
         if command == "cases":
             return cmd_cases()
-        if command in ("compare", "study"):
+        if command in CROSS_CHECK_COMMANDS:        # reached only when main() is called in-process
             return error(f"'{command}' is part of the cross-check layer: python -m crosscheck {command} ...")
         return cmd_run(ours[1:] if command == "run" else ours)
     except KeyboardInterrupt:

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import sys
 
+# the commands of the cross-check layer (python -m crosscheck), reachable as python -m sphpetsc too
+CROSS_CHECK_COMMANDS = ("compare", "study")
+
 
 def _is_number(text: str) -> bool:
     try:

@@ -125,3 +125,12 @@ def test_quick_study_moving_cuboid_against_the_analytic_solution(tmp_path):
     fourth = sorted((r for r in st["records"] if "4th" in r["family"]), key=lambda r: r["size"])
     assert np.all(np.diff([r["error_max"] for r in fourth]) < 0)        # 10.3 %, 3.4 %, 1.4 % at 11, 15, 21
     assert fourth[-1]["error_max"] < 2.0
+
+
+def test_sphpetsc_hands_compare_and_study_to_the_cross_check_layer(tmp_path):
+    """python -m sphpetsc compare|study run the cross-check layer's commands (a new process image:
+    sphpetsc imports nothing of crosscheck)."""
+    listed = run_cli(["study", "accuracy-cost", "hemisphere", "--quick", "--list"], check=0)
+    assert "SPH" in listed.stdout and "FEM" in listed.stdout
+    bad = run_cli(["compare", "static-cuboid", "--set", "lasr.power=1", "--out", tmp_path / "x"])
+    assert bad.returncode == 2 and "did you mean 'laser'" in bad.stderr and not (tmp_path / "x").exists()
