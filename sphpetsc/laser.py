@@ -249,9 +249,6 @@ class ColumnNormalised:
         out[:] = self.power(beam, t0, t1)
         return float(out.sum())
 
-    def absorbed(self, beam, t0, t1):
-        return float(self.ideal.power(beam, t0, t1).sum())
-
 
 def column_deposition(deposition, lateral_all, reached_all, comm, owned_mask_ids):
     """Build ColumnNormalised from the lateral cell coordinates of all solid particles (every rank
@@ -274,25 +271,3 @@ def column_deposition(deposition, lateral_all, reached_all, comm, owned_mask_ids
     centre /= np.maximum(count, 1)[:, None]
     ideal = Deposition(lateral=centre[ideal_col], depth=(k + 0.5) * dx, dx=dx, nodes=deposition.nodes)
     return ColumnNormalised(deposition, col_all[owned_mask_ids], ideal, ideal_col, n_col, comm)
-
-
-def absorbed_power_box(beam: Beam, size, t0: float, t1: float, panels: int = 400) -> float:
-    """Power absorbed by a box [-Lx/2, Lx/2] x [-Ly/2, Ly/2] x [-Lz, 0] under a -z beam, averaged
-    over [t0, t1]: eta P * Fx * Fy * (1 - exp(-alpha Lz)), computed independently of the cells."""
-    lx, ly, lz = size
-    times, tw = beam.time_nodes(t0, t1)
-
-    def lateral(w):
-        fy = _fraction(-ly / 2, ly / 2, beam.path.y0, w)
-        fx = sum(wt * _fraction(-lx / 2, lx / 2, beam.centre(t)[0], w) for t, wt in zip(times, tw))
-        return fx * fy
-
-    if not beam.caustic:
-        return beam.power * lateral(beam.w0) * (-math.expm1(-beam.alpha * lz))
-    edges = np.linspace(0.0, lz, panels + 1)
-    total = 0.0
-    for a, b in zip(edges[:-1], edges[1:]):
-        s = 0.5 * (a + b) + 0.5 * (b - a) * _DEPTH_NODES
-        vals = np.array([lateral(w) for w in beam.radius(s)])
-        total += 0.5 * (b - a) * np.sum(_DEPTH_WEIGHTS * beam.alpha * np.exp(-beam.alpha * s) * vals)
-    return beam.power * total

@@ -146,9 +146,8 @@ def march(sim, observers, *, say, interrupted, force=False, limit_s=WORK_LIMIT_S
 
 
 def _observe(sim, observers, k, tau, T, say, progress):
-    from_rows = T.getArray(readonly=True)
-    stored = sim.comm.allreduce(float(np.dot(sim.heat_capacity.getArray(readonly=True), from_rows)))
-    T_all = gather_rows(sim.comm, sim.layout, from_rows.copy(), sim.particles.n_solid)
+    stored = sim.stored_energy(T)
+    T_all = gather_rows(sim.comm, sim.layout, T.getArray(readonly=True).copy(), sim.particles.n_solid)
     if sim.comm.rank != 0:
         return
     out = Output(index=k, tau=tau, t=sim.scene.time_of_tau(tau), T=T_all, stored_J=stored)

@@ -18,9 +18,8 @@ def energy_summary(sim) -> dict:
     """The energy audit: deposited = stored + out through the walls - put in by the state terms; and
     the deposited energy against the absorbed one computed from the exact geometry (absorption.py,
     independent of the deposition), where the geometry is known exactly."""
-    st, scene, comm = sim.stepper.state, sim.scene, sim.comm
-    stored = comm.allreduce(float(np.dot(sim.heat_capacity.getArray(readonly=True),
-                                         sim.stepper.u.getArray(readonly=True))))
+    st, scene = sim.stepper.state, sim.scene
+    stored = sim.stored_energy(sim.stepper.u)
     terms = sum(st.terms_J.values())
     put_in = st.deposited_J + terms
     scale = max(abs(st.deposited_J), abs(stored), abs(st.boundary_J), abs(terms))
@@ -33,7 +32,7 @@ def energy_summary(sim) -> dict:
             "deposited_vs_absorbed": (abs(st.deposited_J - absorbed) / absorbed if absorbed else None)}
 
 
-def summarise(sim, marched, observers, warnings, t_total) -> dict:
+def summarise(sim, marched, observers, t_total) -> dict:
     scene, st = sim.scene, sim.stepper.state
     timings = dict(sim.timings, solve=marched.solve_s, observe=marched.observe_s, total=t_total)
     problem = sim.problem
@@ -50,7 +49,7 @@ def summarise(sim, marched, observers, warnings, t_total) -> dict:
         "solver": {"nonlinear_iterations": sim.stepper.ts.getSNESIterations(),
                    "linear_iterations": sim.stepper.ts.getKSPIterations(),
                    "step_rejections": sim.stepper.ts.getStepRejections()},
-        "energy": energy_summary(sim), "scene": scene.to_dict(), "warnings": list(warnings),
+        "energy": energy_summary(sim), "scene": scene.to_dict(), "warnings": [],
     }
     for obs in observers:
         for key, value in obs.summary().items():

@@ -25,7 +25,6 @@ from .stepping import Stepper, audit_rule, auto_time_step, is_explicit
 from .terms import StateTerm
 
 
-
 @dataclass
 class RankZeroViews:
     """Per-particle arrays of the solid particles in id order, on rank 0 only (None elsewhere)."""
@@ -52,9 +51,10 @@ class Simulation:
     timings: dict                # set-up phases, s (max over ranks)
     views: RankZeroViews | None
 
-    @property
-    def explicit(self) -> bool:
-        return is_explicit(self.ts_type)
+    def stored_energy(self, T: PETSc.Vec) -> float:
+        """sum m c T over the body [J] (all ranks)."""
+        return self.comm.allreduce(float(np.dot(self.heat_capacity.getArray(readonly=True),
+                                                T.getArray(readonly=True))))
 
 
 def gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
@@ -142,12 +142,13 @@ def set_up(scene, *, ts_type, comm, allow_unstable=False, progress=None, should_
     layout = make_layout(particles, comm.size, comm.rank)
     t_partition = lap()
     problem = build_problem(scene, particles, layout, comm, scaled_operator=is_explicit(ts_type))
+    owned_capacity = particles.heat_capacity[layout.owned]
     heat_capacity = problem.operator.mat.createVecLeft()
-    heat_capacity.setArray(particles.heat_capacity[layout.owned])
+    heat_capacity.setArray(owned_capacity)
     t_problem = lap()
     bound = stability_bound(problem.operator.mat, heat_capacity, scaled=is_explicit(ts_type),
                             gershgorin=problem.operator.gershgorin)
-    bound = with_rate(bound, state_term_rate(problem, particles.heat_capacity[layout.owned], comm))
+    bound = with_rate(bound, state_term_rate(problem, owned_capacity, comm))
     t_bound = lap()
     dt = time_step(scene, ts_type, bound, allow_unstable)
     stepper = make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, progress=progress,

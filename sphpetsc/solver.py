@@ -55,11 +55,6 @@ def observers_for(sim, out_dir, write_fields, keep, say) -> list:
     return obs
 
 
-def start_warnings(scene) -> list:
-    """Nothing is promised that the scene's choices cannot keep."""
-    return []
-
-
 def paper_line(scene, summary) -> str | None:
     """The eq. 10 error next to the paper's figure for the same scene, when there is one."""
     err = (summary.get("error_vs_analytic") or {}).get("max")
@@ -90,21 +85,18 @@ def run(scene, *, ts_type: str, out_dir: Path | None, allow_unstable=False, writ
                      should_stop=lambda: stop["flag"])
         out_dir = Path(out_dir) if out_dir is not None else None
         observers = observers_for(sim, out_dir, write_fields, keep_snapshots or plots, say)
-        warnings = start_warnings(scene)
-        for w in warnings:
-            say(f"[sphpetsc] warning: {w}")
         say(f"[sphpetsc] {scene.name}: {sim.particles.n_solid} particles + "
             f"{sim.particles.n - sim.particles.n_solid} wall, {comm.size} rank(s), ts {sim.ts_type}, "
             f"dt {sim.dt:.3g} s (stable < {sim.bound.dt_stable:.3g} s), to tau {scene.run.end_tau:g}")
         marched = march(sim, observers, say=say, interrupted=lambda: stop["flag"], force=force,
                         progress=progress)
-        return _finish(sim, marched, observers, warnings, out_dir, plots, keep_snapshots, say, t_start)
+        return _finish(sim, marched, observers, out_dir, plots, keep_snapshots, say, t_start)
     finally:
         signal.signal(signal.SIGTERM, old_handler)
 
 
-def _finish(sim, marched, observers, warnings, out_dir, plots, keep, say, t_start) -> RunResult:
-    summary = summarise(sim, marched, observers, warnings, time.perf_counter() - t_start)
+def _finish(sim, marched, observers, out_dir, plots, keep, say, t_start) -> RunResult:
+    summary = summarise(sim, marched, observers, time.perf_counter() - t_start)
     arrays = final_arrays(sim, failed=marched.failure is not None)
     snaps = next((o.snapshots for o in observers if isinstance(o, Snapshots)), None)
     if sim.comm.rank == 0 and out_dir is not None:
