@@ -97,7 +97,7 @@ def error_vs_tau(out_dir, rows, with_ref) -> str:
 
 def sph_minus_fem(out_dir, scene, views, dx, snapshots, fem_values) -> str:
     tau, t, T = snapshots[-1]
-    mid = np.abs(views.cell[:, 1] - scene.path.y0) <= 0.5 * dx * _TIE
+    mid = np.abs(views.cell[:, 1] - float(scene.path.centre(scene.path.t_start)[1])) <= 0.5 * dx * _TIE
     diff = T[mid] - fem_values[-1][mid]
     lim = max(float(np.abs(diff).max(initial=0.0)), 1e-12)
     w0 = scene.laser.w0

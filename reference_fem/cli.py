@@ -86,7 +86,6 @@ def run_one(scene, *, order, level, dt, solver="auto"):
     """Solve and evaluate; returns the summary dict (without case/method)."""
     times = np.array([scene.time_of_tau(tau) for tau in scene.output_taus])
     xc, yc = scene.path.centre(times)
-    yc = np.full_like(xc, yc)
     centre = np.vstack([xc, yc, entry_height(scene, xc, yc)])     # beam centre at every output time
     use_analytic = analytic_applies(scene)
     pts = [centre] + ([errors.all_surface_points(scene, times)] if use_analytic else [])
@@ -143,6 +142,9 @@ def _validate(args, scene):
         raise UsageError(f"mesh levels must lie in [-6, 6], got {args.refine_study or args.level}")
     if scene.laser.enabled and not beam_along_minus_z(scene):
         raise UsageError("laser.direction: reference_fem supports a beam along -z only")
+    if scene.laser.enabled and (scene.scan_path or len(scene.lasers) > 1):
+        raise UsageError("laser.path: reference_fem follows one beam's straight pass (laser.x0, y0, velocity); "
+                         "scan paths and several beams are not supported yet")
     if args.solver == "petsc" and not linsolve.have_petsc():
         raise UsageError("--solver petsc needs petsc4py, which is not installed (or its MPI is broken)")
 

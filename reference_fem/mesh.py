@@ -78,8 +78,7 @@ def _size_expression(scene, params: MeshParams, factor: float) -> str:
     las = scene.laser
     w0 = las.w0 / UNIT
     n = lambda v: f"({float(v):.12g})"                   # noqa: E731
-    x0, x1 = (v / UNIT for v in scene.path.x_range(scene.end_time))   # the spot track in x
-    y0 = scene.path.y0 / UNIT
+    x0, x1, y0, _ = (v / UNIT for v in scene.path.bbox(scene.end_time))   # the spot track along x at y0
     h0 = params.h_spot * w0 * factor
     hmax = params.h_max * w0 * factor
     rho1 = params.plateau_radius * w0

@@ -86,8 +86,8 @@ class SourceOperator:
         keep = np.zeros(mesh.t.shape[1], dtype=bool)
         if las.enabled:
             # upper bound of Q over the run at each quadrature point, relative to the peak
-            xc0, xc1 = scene.path.x_range(scene.end_time)
-            lat2 = np.maximum(0.0, np.maximum(xc0 - x[0], x[0] - xc1)) ** 2 + (x[1] - scene.path.y0) ** 2
+            xc0, xc1, yc0, _ = scene.path.bbox(scene.end_time)
+            lat2 = np.maximum(0.0, np.maximum(xc0 - x[0], x[0] - xc1)) ** 2 + (x[1] - yc0) ** 2
             d = src.depth(scene, x[0], x[1], x[2])
             w = src.beam_radius(scene, d)
             keep = (las.alpha * d + lat2 / (w * w) + 2.0 * np.log(w / las.w0) < 41.0).any(axis=1)
@@ -333,6 +333,9 @@ def _requested_dt(scene, order, dt) -> float:
         raise ValueError(f"element order must be 1 or 2, got {order!r}")
     if scene.laser.enabled and not src.beam_along_minus_z(scene):
         raise ValueError("reference_fem supports a beam along -z only (laser.direction)")
+    if scene.laser.enabled and (scene.scan_path or len(scene.lasers) > 1):
+        raise ValueError("reference_fem follows one beam's straight pass; scan paths and several beams "
+                         "are not supported yet")
     dt_req = float(dt) if dt is not None else scene.time_of_tau(DEFAULT_DT_TAU)
     if not dt_req > 0:
         raise ValueError(f"dt must be > 0, got {dt!r}")

@@ -206,34 +206,41 @@ def _fraction_caustic(body, las, xc, yc):
     return total
 
 
-def _time_nodes(scene, t0, t1):
-    """Nodes and weights (summing to 1) averaging over [t0, t1]; one node for a static spot."""
+def _time_nodes(path, w0, t0, t1):
+    """Times and power weights [W] averaging P(t) f(centre(t)) over [t0, t1] (t1 = t0: at t0): its own
+    Gauss-Legendre panels (8 nodes, the spot moving at most _TIME_PANEL w0 a panel) on each lit piece
+    of the path between segment ends; only the path's data (path.pieces), not the deposition's
+    quadrature, is shared with the solver."""
     if t1 < t0:
         raise ValueError(f"absorption: t1 = {t1!r} is before t0 = {t0!r}")
-    path = scene.path
-    if not path.moving or t1 == t0:
-        return np.array([0.5 * (t0 + t1)]), np.array([1.0])
-    # the travel along the path (any path with centre(t)), from a fine polyline
-    ts = np.linspace(t0, t1, 65)
-    x, y = (np.broadcast_to(np.asarray(v, dtype=float), ts.shape) for v in path.centre(ts))
-    travel = float(np.hypot(np.diff(x), np.diff(y)).sum())
-    n = max(1, math.ceil(travel / (_TIME_PANEL * scene.laser.w0)))
-    nodes, weights = _panels(t0, t1, n, _GL8)
-    return nodes, weights / (t1 - t0)
+    if t1 == t0:
+        return np.array([t0]), np.array([float(path.power(t0))])
+    times, weights = [], []
+    for ta, tb, seg in path.pieces(t0, t1):
+        if seg.power <= 0:
+            continue
+        n = max(1, math.ceil(seg.speed * (tb - ta) / (_TIME_PANEL * w0)))
+        nodes, w = _panels(ta, tb, n, _GL8)
+        times.append(nodes)
+        weights.append(w * seg.power / (t1 - t0))
+    if not times:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate(times), np.concatenate(weights)
 
 
 def absorbed_power(scene, t0: float, t1: float) -> float:
-    """Power [W] the exact body absorbs from the beam, averaged over [t0, t1] (t1 = t0: at t0)."""
-    body = _body(scene)
-    las = scene.laser
+    """Power [W] the exact body absorbs from every beam, averaged over [t0, t1] (t1 = t0: at t0)."""
     if not scene.has_laser:
         return 0.0
-    fraction = _fraction_caustic if las.radius == "caustic" else _fraction_constant
-    times, weights = _time_nodes(scene, float(t0), float(t1))
-    xs, y = scene.path.centre(times)
-    ys = np.broadcast_to(np.asarray(y, dtype=float), times.shape)
-    total = sum(wt * fraction(body, las, float(xc), float(yc)) for wt, xc, yc in zip(weights, xs, ys))
-    return las.eta * las.power * float(total)
+    body = _body(scene)
+    total = 0.0
+    for las, path in zip(scene.lasers, scene.paths):
+        fraction = _fraction_caustic if las.radius == "caustic" else _fraction_constant
+        times, weights = _time_nodes(path, las.w0, float(t0), float(t1))
+        xs, ys = path.centre(times)
+        total += las.eta * sum(wt * fraction(body, las, float(xc), float(yc))
+                               for wt, xc, yc in zip(weights, xs, ys))
+    return float(total)
 
 
 def absorbed_energy(scene, t_end: float) -> float:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 import time
 import tomllib
 from pathlib import Path
@@ -22,12 +23,17 @@ from petsc4py import PETSc
 from . import solver
 from .cli_args import CROSS_CHECK_COMMANDS, command_line, usage_exit
 from .errors import SceneError
+from .scanpath_files import FORMATS as PATH_FORMATS
+from .scanpath_files import write_scan_path
 from .scene import builtin_cases, load_scene
 from .stepping import known_ts_types
 
 USAGE = """usage: python -m sphpetsc [run] CASE [--set key=value ...] [--out DIR] [--allow-unstable]
                           [--force] [--no-fields] [--plots] [--quiet] [PETSc options, e.g. -ts_type beuler]
        python -m sphpetsc cases
+       python -m sphpetsc scan-path CASE [--set key=value ...] --format FORMAT [--beam N] [--out FILE]
+                          (write a beam's path as a scan-path file: additivefoam, 3dthesis, adamantine,
+                          event_series; to stdout without --out)
        python -m sphpetsc compare|study ...     (= python -m crosscheck compare|study: SPH against the FEM
                                                 reference and the analytic solution)"""
 
@@ -105,6 +111,34 @@ def cmd_cases() -> int:
     return 0
 
 
+def cmd_scan_path(args) -> int:
+    """Write a scene's beam path in a peer's scan-path format, so other tools run the same path."""
+    p = ArgumentParser(prog="python -m sphpetsc scan-path", add_help=False)
+    p.add_argument("case")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--format", required=True, dest="fmt")
+    p.add_argument("--beam", type=int, default=1)
+    p.add_argument("--out", type=Path)
+    try:
+        ns = p.parse_args(args)
+        if ns.fmt not in PATH_FORMATS:
+            raise SceneError(f"--format: unknown format {ns.fmt!r}; one of {', '.join(PATH_FORMATS)}")
+        scene = load_scene(ns.case, ns.set)
+        if not 1 <= ns.beam <= len(scene.paths):
+            raise SceneError(f"--beam {ns.beam}: the scene has {len(scene.paths)} beam(s)")
+        las, path = scene.lasers[ns.beam - 1], scene.paths[ns.beam - 1]
+        if ns.out is not None:
+            write_scan_path(path, ns.out, ns.fmt, las.power)
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                target = Path(tmp) / "path.txt"
+                write_scan_path(path, target, ns.fmt, las.power)
+                sys.stdout.write(target.read_text())
+    except SceneError as exc:
+        return error(str(exc))
+    return 0
+
+
 def cmd_run(args) -> int:
     comm = MPI.COMM_WORLD
     out_dir = None
@@ -142,6 +176,8 @@ def main(argv=None, petsc_args=None) -> int:
     try:
         if command == "cases":
             return cmd_cases()
+        if command == "scan-path":
+            return cmd_scan_path(ours[1:])
         if command in CROSS_CHECK_COMMANDS:        # reached only when main() is called in-process
             return error(f"'{command}' is part of the cross-check layer: python -m crosscheck {command} ...")
         return cmd_run(ours[1:] if command == "run" else ours)

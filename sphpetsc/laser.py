@@ -9,9 +9,11 @@ eta P * (fraction of the beam inside the footprint) * (1 - exp(-alpha L)).  With
 radius w(d) the lateral fraction varies with depth, and the depth integral over the cell is
 done by Gauss-Legendre (8 nodes; the integrand is smooth on a cell).
 
-A moving spot (centre x0 + v t along +x) deposits the source averaged over each time step
-(Gauss-Legendre in time on sub-intervals over which the spot moves at most w0/10), so a fast
-spot does not jump from sample to sample and the energy of a step is right whatever dt is.
+A spot on a path (path.ScanPath: lines, turns, laser-off jumps, dwells, power changes) deposits
+the source averaged over each time step: the path's quadrature splits the step at every segment
+end and puts Gauss-Legendre nodes on sub-intervals over which the spot moves at most w0/10, with
+each node weighted by the power then, so a fast spot does not jump from sample to sample and the
+energy of a step is what the path puts into it, whatever dt is and wherever the step falls.
 """
 
 from __future__ import annotations
@@ -22,30 +24,32 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import erf
 
-from .path import LinearPath
+from .path import ScanPath
 
 _DEPTH_NODES, _DEPTH_WEIGHTS = np.polynomial.legendre.leggauss(8)
-_TIME_NODES, _TIME_WEIGHTS = np.polynomial.legendre.leggauss(3)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Beam:
-    power: float          # absorbed power eta * P, W
+    eta: float            # absorbed fraction; the path carries the power
     w0: float
     alpha: float
     caustic: bool
     rayleigh: float
     waist_depth: float
-    path: LinearPath      # the spot centre over time
+    path: ScanPath        # the spot centre and the power over time
     direction: tuple
 
     @classmethod
-    def from_scene(cls, scene):
-        las = scene.laser
+    def from_laser(cls, las, path):
         d = np.asarray(las.direction, dtype=float)
-        return cls(power=las.eta * las.power, w0=las.w0, alpha=las.alpha,
-                   caustic=las.radius == "caustic", rayleigh=las.rayleigh_length,
-                   waist_depth=las.waist_depth, path=scene.path, direction=tuple(d / np.linalg.norm(d)))
+        return cls(eta=las.eta, w0=las.w0, alpha=las.alpha, caustic=las.radius == "caustic",
+                   rayleigh=las.rayleigh_length, waist_depth=las.waist_depth, path=path,
+                   direction=tuple(d / np.linalg.norm(d)))
+
+    @classmethod
+    def all_from_scene(cls, scene) -> list:
+        return [cls.from_laser(las, path) for las, path in zip(scene.lasers, scene.paths) if las.enabled]
 
     def radius(self, depth):
         """1/e radius w at a depth below the entry surface."""
@@ -61,15 +65,14 @@ class Beam:
         return self.path.moving
 
     def time_nodes(self, t0, t1):
-        """Quadrature nodes and weights (summing to 1) for averaging over [t0, t1]."""
-        if not self.moving or t1 <= t0:
-            return np.array([0.5 * (t0 + t1)]), np.array([1.0])
-        n_sub = max(1, math.ceil(abs(self.path.velocity) * (t1 - t0) / (0.1 * self.w0)))
-        edges = np.linspace(t0, t1, n_sub + 1)
-        mid, half = 0.5 * (edges[1:] + edges[:-1]), 0.5 * (edges[1:] - edges[:-1])
-        nodes = (mid[:, None] + half[:, None] * _TIME_NODES[None, :]).ravel()
-        weights = (half[:, None] * _TIME_WEIGHTS[None, :]).ravel() / (t1 - t0)
-        return nodes, weights
+        """Times and absorbed-power weights [W] averaging the source over [t0, t1]: the path's
+        quadrature (split at its segment ends, the spot moving at most w0/10 between nodes) times
+        eta.  Empty when the laser is off throughout."""
+        times, weights = self.path.quadrature(t0, t1, max_travel=SPOT_TRAVEL_W0 * self.w0)
+        return times, self.eta * weights
+
+
+SPOT_TRAVEL_W0 = 0.1      # the spot moves at most this many w0 between time nodes (and per auto step)
 
 
 def _fraction(lo, hi, centre, w):
@@ -108,16 +111,29 @@ class BeamEntry:
 
 
 class BeamSource:
-    """The beam as a per-step source term (stepping.SourceTerm): ``fill(t0, t1, out)`` writes the
-    power per owned particle [W], averaged over the step, into ``out`` and returns this rank's total."""
+    """The beams as a per-step source term (terms.SourceTerm): ``fill(t0, t1, out)`` writes the
+    power per owned particle [W], averaged over the step, into ``out`` and returns this rank's
+    total.  ``lit(t0, t1)``: whether any beam carries power in the step (when none does the stepper
+    does no source work at all).  ``moving`` is False only when every beam's source is constant over
+    the whole run (one static segment lasting it), so it is filled once."""
 
-    def __init__(self, deposition, beam: "Beam"):
-        self.deposition, self.beam = deposition, beam
+    def __init__(self, deposition, beams, end_time: float):
+        self.deposition, self.beams = deposition, list(beams)
         self.name = "laser"
-        self.moving = beam.moving
+        self.moving = any(b.moving or b.path.t_start > 0 or b.path.t_end < end_time for b in self.beams)
+        self._extra = None
+
+    def lit(self, t0, t1) -> bool:
+        return any(b.path.lit(t0, t1) for b in self.beams)
 
     def fill(self, t0, t1, out) -> float:
-        return self.deposition.fill(self.beam, t0, t1, out)
+        total = self.deposition.fill(self.beams[0], t0, t1, out)
+        for beam in self.beams[1:]:
+            if self._extra is None:
+                self._extra = np.empty(out.shape)
+            total += self.deposition.fill(beam, t0, t1, self._extra)
+            out += self._extra
+        return total
 
 
 @dataclass(frozen=True)
@@ -135,36 +151,40 @@ class Deposition:
             return _fraction(u - half, u + half, centre, w)
         return _sampled_fraction(u, centre, w, self.nodes[axis], self.dx)
 
-    def _lateral_averaged(self, u, centres, weights, w):
-        """sum_k weights_k * _lateral(0, u, centres_k, w): all time nodes at once."""
+    def _lateral_rows(self, axis, u, centres, w):
+        """(K, len(u)): the lateral share along ``axis`` at positions u for each of K spot centres."""
         c = np.asarray(centres, dtype=float)[:, None]
         if self.nodes is None:
             half = 0.5 * self.dx
-            return weights @ _fraction(u[None, :] - half, u[None, :] + half, c, w)
-        nodes = self.nodes[0]
+            return _fraction(u[None, :] - half, u[None, :] + half, c, w)
+        nodes = self.nodes[axis]
         lo, hi = nodes.min() - 0.5 * self.dx, nodes.max() + 0.5 * self.dx
         total = np.exp(-((nodes[None, :] - c) / w) ** 2).sum(axis=1)
         share = _fraction(lo, hi, c[:, 0], w)
         norm = np.divide(share, total, out=np.zeros_like(share), where=total > 0)   # see _sampled_fraction
-        return (weights * norm) @ np.exp(-((u[None, :] - c) / w) ** 2)
+        return norm[:, None] * np.exp(-((u[None, :] - c) / w) ** 2)
 
     def _constant_radius_factors(self, beam):
-        """P * along(depth) * fy(y) per reached particle, the distinct lateral x positions and each
-        particle's index into them: all that does not change while a constant-radius spot moves."""
-        if self._fixed.get("beam") != beam:
+        """What does not change while a constant-radius spot moves: per reached particle the depth
+        factor, the distinct lateral x and y positions and each particle's index into them (on a
+        lattice the particles' columns form a small grid of x and y values)."""
+        fixed = self._fixed.get(id(beam))
+        if fixed is None:
             reach = np.flatnonzero(np.isfinite(self.depth))
             lat, d = self.lateral[reach], self.depth[reach]
             half = 0.5 * self.dx
             along = np.exp(-beam.alpha * np.maximum(d - half, 0.0)) - np.exp(-beam.alpha * (d + half))
-            fy = self._lateral(1, lat[:, 1], beam.path.y0, beam.w0)
-            x, x_index = np.unique(lat[:, 0], return_inverse=True)
-            x_index = x_index.ravel()
-            factor = beam.power * along * fy
-            self._fixed.clear()
-            self._fixed.update(beam=beam, reach=reach, everywhere=reach.size == self.depth.size, x=x,
-                               x_index=x_index, factor=factor,
-                               factor_per_x=np.bincount(x_index, weights=factor, minlength=x.size))
-        return self._fixed
+            ux, ix = np.unique(lat[:, 0], return_inverse=True)
+            uy, iy = np.unique(lat[:, 1], return_inverse=True)
+            ix, iy = ix.ravel(), iy.ravel()
+            grid = ux.size * uy.size <= 4 * max(reach.size, 1)
+            fixed = dict(reach=reach, everywhere=reach.size == self.depth.size, along=along, ux=ux, uy=uy,
+                         ix=ix, iy=iy, grid=grid)
+            if grid:
+                col = ix * uy.size + iy
+                fixed.update(col=col, along_per_col=np.bincount(col, weights=along, minlength=ux.size * uy.size))
+            self._fixed[id(beam)] = fixed
+        return fixed
 
     def power(self, beam: Beam, t0: float, t1: float) -> np.ndarray:
         """Power [W] each particle receives, averaged over [t0, t1]."""
@@ -174,27 +194,41 @@ class Deposition:
 
     def fill(self, beam: Beam, t0: float, t1: float, out: np.ndarray) -> float:
         """power() written into ``out`` (e.g. a PETSc Vec's array); returns its sum, W."""
-        if beam.caustic:
-            out[:] = self._caustic_power(beam, t0, t1)
-            return float(out.sum())
-        # fx depends on the lateral x alone: evaluated on the distinct x positions (one per
-        # lattice plane across the motion) and gathered, so a moving spot costs two passes over
-        # the particles per step rather than n evaluations of erf or exp.
-        fixed = self._constant_radius_factors(beam)
-        times, tw = beam.time_nodes(t0, t1)
-        fx = self._lateral_averaged(fixed["x"], beam.centre(times)[0], tw, beam.w0)
-        if fixed["everywhere"]:
-            np.take(fx, fixed["x_index"], out=out)
-            out *= fixed["factor"]
-        else:
+        times, weights = beam.time_nodes(t0, t1)
+        if times.size == 0 or not weights.any():
             out[:] = 0.0
-            out[fixed["reach"]] = fixed["factor"] * fx[fixed["x_index"]]
-        return float(fx @ fixed["factor_per_x"])
+            return 0.0
+        if beam.caustic:
+            out[:] = self._caustic_power(beam, times, weights)
+            return float(out.sum())
+        # The lateral Gaussian is separable: fx(x; t_k) fy(y; t_k), so the step's average is the
+        # small matrix G = sum_k weight_k fx_k fy_k^T on the distinct (x, y) of the lattice's
+        # columns, gathered per particle: one pass over the particles per step, whatever the
+        # path does within the step.
+        fixed = self._constant_radius_factors(beam)
+        cx, cy = beam.centre(times)
+        fx = self._lateral_rows(0, fixed["ux"], cx, beam.w0)
+        fy = self._lateral_rows(1, fixed["uy"], cy, beam.w0)
+        reach = fixed["reach"]
+        if fixed["grid"]:
+            G = ((fx * weights[:, None]).T @ fy).ravel()
+            if fixed["everywhere"]:
+                np.take(G, fixed["col"], out=out)
+                out *= fixed["along"]
+            else:
+                out[:] = 0.0
+                out[reach] = fixed["along"] * G[fixed["col"]]
+            return float(G @ fixed["along_per_col"])
+        value = np.zeros(reach.size)
+        for k in range(times.size):
+            value += weights[k] * fx[k, fixed["ix"]] * fy[k, fixed["iy"]]
+        out[:] = 0.0
+        out[reach] = fixed["along"] * value
+        return float(out.sum())
 
-    def _caustic_power(self, beam: Beam, t0: float, t1: float) -> np.ndarray:
+    def _caustic_power(self, beam: Beam, times, weights) -> np.ndarray:
         """The caustic radius: alpha exp(-alpha s) fx(w(s)) fy(w(s)) integrated over each cell's depth."""
         out = np.zeros(self.depth.shape)
-        times, tw = beam.time_nodes(t0, t1)
         reach = np.isfinite(self.depth)
         if not reach.any():
             return out
@@ -205,16 +239,15 @@ class Deposition:
         bot = d + half
         mid, hw = 0.5 * (top + bot), 0.5 * (bot - top)
         acc = np.zeros(d.shape)
+        cx, cy = beam.centre(times)
         for node, wnode in zip(_DEPTH_NODES, _DEPTH_WEIGHTS):
             s = mid + hw * node
             w = beam.radius(s)
-            fy = self._lateral(1, lat[:, 1], beam.path.y0, w)
-            fx = np.zeros(d.shape)
-            for t, wt in zip(times, tw):
-                cx, _ = beam.centre(t)
-                fx += wt * self._lateral(0, lat[:, 0], cx, w)
-            acc += wnode * hw * beam.alpha * np.exp(-beam.alpha * s) * fx * fy
-        out[reach] = beam.power * acc
+            lateral = np.zeros(d.shape)
+            for k in range(times.size):
+                lateral += weights[k] * self._lateral(0, lat[:, 0], cx[k], w) * self._lateral(1, lat[:, 1], cy[k], w)
+            acc += wnode * hw * beam.alpha * np.exp(-beam.alpha * s) * lateral
+        out[reach] = acc
         return out
 
 

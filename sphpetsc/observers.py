@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import output, reference
+from . import output, process_outputs, reference
+from .errors import SceneError
 from .probes import Probes, surface_layer
 
 
@@ -36,6 +37,18 @@ class Observer:
     def finish(self, out_dir: Path | None) -> list:
         """Write this observer's files into out_dir; return their names."""
         return []
+
+
+class Notices(Observer):
+    """Warnings known before the march (a spot leaving the body): said once, kept in the summary."""
+
+    def __init__(self, messages, say):
+        self.messages = list(messages)
+        for msg in self.messages:
+            say(f"[sphpetsc] warning: {msg}")
+
+    def summary(self):
+        return {"warnings": self.messages}
 
 
 class MaximumPrinciple(Observer):
@@ -146,13 +159,13 @@ class FieldFiles(Observer):
 
 class SurfaceHistory(Observer):
     """surface_history.npz: the thermal history of the top particle layer within ``radius_w0`` spot
-    radii of the spot's track, at every output time (the particles eq. 10 looks at, whatever the
-    reference): tau (n_t,), t (n_t,), id (n,), x (n, 3), depth (n,), T (n_t, n)."""
+    radii of the beams' lit tracks (or their start), at every output time (the particles eq. 10
+    looks at, whatever the reference): tau (n_t,), t (n_t,), id (n,), x (n, 3), depth (n,), T (n_t, n)."""
 
     def __init__(self, scene, views, dx, radius_w0=3.0):
-        x0, x1 = scene.path.x_range(scene.end_time)
-        lo = np.clip(views.x[:, 0], x0, x1)
-        near = np.hypot(views.x[:, 0] - lo, views.x[:, 1] - scene.path.y0) <= radius_w0 * scene.laser.w0
+        near = np.zeros(len(views.x), dtype=bool)
+        for las, path in zip(scene.lasers, scene.paths):
+            near |= path.distance_to_track(views.x[:, :2], scene.end_time) <= radius_w0 * las.w0 * (1 + 1e-12)
         self.ids = np.flatnonzero(surface_layer(views.depth, dx) & near)
         self.views, self.taus, self.times, self.T = views, [], [], []
 
@@ -178,3 +191,86 @@ class Snapshots(Observer):
 
     def on_output(self, out):
         self.snapshots.append((out.tau, out.t, out.T))
+
+
+def travel_direction(scene, t) -> tuple:
+    """The first beam's horizontal direction of travel at time t (its last lit motion before t;
+    +x when it has not moved): the hot region's length is measured along it."""
+    path = scene.path
+    direction = (1.0, 0.0)
+    for _, _, seg in path.pieces(path.t_start, max(t, path.t_start) + 1e-300):
+        if seg.power > 0 and seg.moves:
+            d = np.subtract(seg.x1[:2], seg.x0[:2])
+            direction = tuple(d / np.hypot(*d))
+    return direction
+
+
+class HotRegion(Observer):
+    """summary.json "hot_region": at each output time the extent of the region above
+    output.threshold (process_outputs.hot_region): length along the first beam's direction of travel,
+    width across it, depth below the top; the melt pool when the threshold is the liquidus."""
+
+    def __init__(self, scene, views, dx):
+        self.scene, self.x, self.dx = scene, views.x, dx
+        self.threshold = scene.output.threshold
+        self.rows = []
+
+    def on_output(self, out):
+        region = process_outputs.hot_region(self.x, out.T, self.dx, self.threshold,
+                                            direction=travel_direction(self.scene, out.t), top=0.0)
+        self.rows.append({"t": out.t, "tau": out.tau, **region})
+        return f"hot L {region['length_m'] * 1e6:.1f} um" if region["particles"] else None
+
+    def summary(self):
+        return {"hot_region": self.rows}
+
+    def finish(self, out_dir):
+        if out_dir is None or not self.rows:
+            return []
+        keys = ["t", "tau", "threshold_K", "length_m", "width_m", "depth_m", "volume_m3", "particles"]
+        output.write_csv(out_dir / "hot_region.csv", keys, [[r[k] for k in keys] for r in self.rows])
+        return ["hot_region.csv"]
+
+
+class ProbeHistories(Observer):
+    """T at the scene's probe points at every step (process_outputs.ProbeInterpolator on every rank,
+    a Stepper monitor), with peak, time above output.threshold and the cooling rate at the threshold
+    crossing: summary.json "probe_history" and probe_history.csv.  Rank 0 keeps the history; the
+    other ranks only contribute to the interpolation."""
+
+    def __init__(self, scene, sim):
+        points = np.array(scene.output.probe_points, dtype=float)
+        x_local = sim.particles.x[sim.layout.owned]
+        try:
+            self.interp = process_outputs.ProbeInterpolator(x_local, scene.h, points, comm=sim.comm)
+        except ValueError as exc:
+            raise SceneError(f"output.probes: {exc}") from None
+        threshold = scene.output.threshold if scene.output.threshold > 0 else None
+        self.history = process_outputs.ProbeHistory(points, threshold)
+        self.rank0 = sim.comm.rank == 0
+        weak = np.flatnonzero(self.interp.fallback)
+        self.warnings = [] if not weak.size else [
+            f"output.probes: probe(s) {', '.join(map(str, weak))} have too few neighbours around them (above the "
+            "surface or at a thin edge) for the linear interpolation and read the Shepard mean of their "
+            "neighbours instead"]
+        T0 = np.zeros(sim.layout.n_local)
+        self._sample(0.0, T0)
+
+    def _sample(self, t, T_local):
+        values = self.interp.values(T_local)
+        if self.rank0:
+            self.history.add(t, values)
+
+    def __call__(self, t, T_local):          # the Stepper monitor
+        self._sample(t, T_local)
+
+    def summary(self):
+        return {"probe_history": self.history.summary(), "warnings": self.warnings} if self.rank0 else {}
+
+    def finish(self, out_dir):
+        if out_dir is None or not self.rank0:
+            return []
+        rows = self.history.rows()
+        header = ["t_s"] + [f"T{i}_K" for i in range(len(self.history.points))]
+        output.write_csv(out_dir / "probe_history.csv", header, rows)
+        return ["probe_history.csv"]

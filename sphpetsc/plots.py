@@ -4,25 +4,18 @@ xi = x / w0 along the surface, zeta = alpha * depth, tau = 4 D t / w0^2, T in K.
 * ``surface_profile.png``: temperature along the surface line y = y0 at the output times;
 * ``depth_profiles.png``: temperature against depth at xi = 0, 0.78, 1.57 (from the spot centre)
   at the last output time;
-* ``centre_history.png``: the beam-centre surface temperature against tau.
+* ``centre_history.png``: the beam-centre surface temperature against tau;
+* on a scan path or with several beams, and with output.threshold: plots_process.py's figures.
 With the analytic reference as lines wherever it applies (flat top, constant radius).
 """
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from . import output, reference  # noqa: E402
-from .probes import Probes, column_at, depth_columns  # noqa: E402
-
-def save_figure(fig, path) -> str:
-    output.atomic(path, lambda p: fig.savefig(p, dpi=120, bbox_inches="tight", format="png"))
-    plt.close(fig)
-    return path.name
+from . import plots_process, reference
+from .figures import plt, save_figure
+from .probes import Probes, column_at, depth_columns
 
 
 def _finish(fig, ax, path, *, xlabel, title, legend_size=7):
@@ -79,8 +72,9 @@ def _centre_history(out_dir, scene, views, dx, history, with_ref):
         for tau_i in tt:
             t_i = scene.time_of_tau(tau_i)
             cx, cy = scene.path.centre(t_i)
-            top = column_at(views.cell, views.depth, float(cx), cy, dx)[0]
-            ref.append(float(reference.analytic_field(scene, views.x[[top]], views.depth[[top]], t_i)[0]))
+            col = column_at(views.cell, views.depth, float(cx), float(cy), dx)
+            ref.append(float(reference.analytic_field(scene, views.x[col[:1]], views.depth[col[:1]], t_i)[0])
+                       if col.size else np.nan)       # the spot off the body
         ax.plot(tt, ref, "-", lw=1, label="analytic")
     return _finish(fig, ax, out_dir / "centre_history.png", xlabel=r"$\tau = 4 D t / w_0^2$",
                    title=f"{scene.name}: beam-centre temperature", legend_size=8)
@@ -90,6 +84,11 @@ def make_plots(out_dir, scene, views, dx, snapshots, history) -> list:
     """snapshots: [(tau, t, T)] with T in particle-id order (solid particles); history: the
     summary's beam_centre_history."""
     with_ref = reference.analytic_applies(scene)
-    return [_surface_profile(out_dir, scene, views, dx, snapshots, with_ref),
-            _depth_profiles(out_dir, scene, views, dx, snapshots, with_ref),
-            _centre_history(out_dir, scene, views, dx, history, with_ref)]
+    files = [_surface_profile(out_dir, scene, views, dx, snapshots, with_ref),
+             _depth_profiles(out_dir, scene, views, dx, snapshots, with_ref),
+             _centre_history(out_dir, scene, views, dx, history, with_ref)]
+    if scene.scan_path or len(scene.paths) > 1:
+        files.append(plots_process.path_figure(out_dir, scene))
+    if scene.output.threshold > 0:
+        files += plots_process.hot_region_figures(out_dir, scene, views, dx, snapshots)
+    return files

@@ -42,11 +42,12 @@ def depth_columns(scene, cell, depth, dx, t, xis=XI_COLUMNS) -> list:
 
 
 class Probes:
-    """The beam axis (the column under the spot, which moves with it) and the surface line y = y0."""
+    """The beam axis (the column under the first beam's spot, which moves with it) and the surface
+    line through the spot's start, y = y(t_start)."""
 
     def __init__(self, scene, cell, depth, dx):
         self.scene, self.cell, self.depth, self.dx = scene, cell, depth, dx
-        self.surface = surface_line(cell, depth, scene.path.y0, dx)
+        self.surface = surface_line(cell, depth, float(scene.path.centre(scene.path.t_start)[1]), dx)
 
     def axis(self, t) -> np.ndarray:
         cx, cy = self.scene.path.centre(t)

@@ -14,20 +14,26 @@ import difflib
 import importlib.resources
 import math
 import tomllib
+
+import numpy as np
 from dataclasses import dataclass, field, fields, make_dataclass
 from pathlib import Path
 from typing import Any
 
 from .effects import effect_tables
 from .errors import SceneError
-from .path import LinearPath
+from .path import ScanPath
+from .raster import RASTER_KEYS, raster_path, validate_raster
+from .scanpath_files import FORMATS as PATH_FORMATS
+from .scanpath_files import read_scan_path
 
 FACES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
 
 
 # ---------------------------------------------------------------------------------------------
 # The schema: section -> key -> (kind, default, check).  ``kind`` is one of
-# "float", "int", "str", "bool", "vec3", "faces", "floats", "float_or_auto".
+# "float", "int", "str", "bool", "vec3", "faces", "floats", "float_or_auto", "points" (a list of
+# [x, y, z]).
 # ``check`` is None or (predicate, description) applied to the converted value.
 
 def _positive(v):
@@ -105,6 +111,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "y0": ("float", 0.0, None),
         "velocity": ("float", 0.0, NONNEG),               # m/s along +x
         "nu": ("float", 0.0, NONNEG),                     # dimensionless speed v w0 / (4 D)
+        # A scan-path file (relative to the scene file, else to the working directory) and its
+        # dialect (scanpath_files.py); instead of x0/y0/velocity.  A [scan] table is the other way.
+        "path": ("str", "", None),
+        "path_format": ("str", "", None),
         "depth": ("str", "auto", _choice("auto", "plane", "detect")),
         # "point": the Gaussian sampled at the particles, normalised to the exact power (the
         # shape an SPH particle represents); "cell": integrated over each cell.  Both are exact
@@ -121,10 +131,29 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # max |depth error| near the hemisphere's axis 0.29 / 0.13 dx at 3 / 6 dx (37 per side).
         "idw_radius": ("float", 6.0, _range(1.0, 20.0)),
     },
+    # A raster scan (raster.py) for the laser, instead of a path file or x0/y0/velocity.
+    "scan": RASTER_KEYS,
+    # Process outputs (observers.HotRegion, observers.ProbeHistories; process_outputs.py).
+    "output": {
+        # the hot region (the melt pool at the liquidus) above this temperature rise at each output
+        # time, K; 0 = none
+        "threshold": ("float", 0.0, NONNEG),
+        # probe points [[x, y, z], ...] (m, scene frame) whose T is recorded at every step, and/or
+        # a line of line_points points from line_start to line_end
+        "probes": ("points", (), None),
+        "line_start": ("vec3", (0.0, 0.0, 0.0), None),
+        "line_end": ("vec3", (0.0, 0.0, 0.0), None),
+        "line_points": ("int", 0, _range(0, 10000)),
+    },
     "run": {
         "dt": ("float_or_auto", 5.0e-7, POSITIVE),
-        "end_tau": ("float", 4.0, POSITIVE),              # tau = 4 D t / w0^2
-        "output_every_tau": ("float", 0.2, POSITIVE),
+        # The run's end and output interval, in tau = 4 D t / w0^2 or in seconds (the *_time keys
+        # win).  "auto": tau 4, or the end of the scan path when the laser follows one (a longer
+        # end_time cools down after it); outputs every tau 0.2.
+        "end_tau": ("float_or_auto", "auto", POSITIVE),
+        "end_time": ("float_or_auto", "auto", POSITIVE),  # s
+        "output_every_tau": ("float_or_auto", "auto", POSITIVE),
+        "output_every": ("float_or_auto", "auto", POSITIVE),   # s
         "ts_type": ("str", "euler", None),                # PETSc -ts_type overrides
     },
 }
@@ -168,6 +197,10 @@ def _convert(path: str, kind: str, value: Any):
         if not isinstance(value, (list, tuple)) or len(value) != 3:
             raise bad("a list of three numbers")
         return tuple(_convert(f"{path}[{i}]", "float", v) for i, v in enumerate(value))
+    if kind == "points":
+        if not isinstance(value, (list, tuple)):
+            raise bad("a list of [x, y, z] points")
+        return tuple(_convert(f"{path}[{i}]", "vec3", v) for i, v in enumerate(value))
     if kind == "faces":
         if not isinstance(value, (list, tuple)):
             raise bad("a list of face names")
@@ -246,6 +279,8 @@ class Laser:
     nu: float
     depth: str
     deposition: str
+    path: str
+    path_format: str
 
     @property
     def rayleigh_length(self) -> float:
@@ -265,10 +300,31 @@ class Surface:
 
 
 @dataclass(frozen=True)
+class Output:
+    threshold: float
+    probes: tuple
+    line_start: tuple
+    line_end: tuple
+    line_points: int
+
+    @property
+    def probe_points(self) -> tuple:
+        """The probe points and the line's points, (x, y, z) each."""
+        line = ()
+        if self.line_points:
+            s = np.linspace(0.0, 1.0, self.line_points) if self.line_points > 1 else np.zeros(1)
+            a, b = np.asarray(self.line_start), np.asarray(self.line_end)
+            line = tuple(tuple(float(v) for v in a + si * (b - a)) for si in s)
+        return tuple(self.probes) + line
+
+
+@dataclass(frozen=True)
 class Run:
     dt: Any
-    end_tau: float
-    output_every_tau: float
+    end_tau: float              # resolved: always a number
+    end_time: Any
+    output_every_tau: float     # resolved: always a number
+    output_every: Any
     ts_type: str
 
 
@@ -283,9 +339,13 @@ class Scene:
     sph: SPH
     laser: Laser
     surface: Surface
+    output: Output
     run: Run
     source: str = ""          # where the scene came from (file path or case name)
     tables: dict = field(default_factory=dict)   # the effects' own tables (effects/), by name
+    lasers: tuple = ()        # every beam ([[laser]]); ``laser`` is the first
+    paths: tuple = ()         # path.ScanPath of each beam
+    scan: Any = None          # the [scan] table's values (a dict) when the scene has one
 
     def __getattr__(self, name):
         """An effect's table reads like a core one: scene.<table>.<key>."""
@@ -331,15 +391,19 @@ class Scene:
 
     @property
     def velocity(self) -> float:
-        """Spot speed along +x in m/s (from laser.velocity or laser.nu)."""
-        if self.laser.nu > 0:
-            return self.laser.nu * 4.0 * self.material.diffusivity / self.laser.w0
-        return self.laser.velocity
+        """The first beam's speed along +x in m/s (from laser.velocity or laser.nu); 0 for a beam
+        on a scan path (see ``path``)."""
+        return _linear_velocity(self.laser, self.material)
 
     @property
-    def path(self):
-        """The spot's path (path.LinearPath): its centre at any time."""
-        return LinearPath(self.laser.x0, self.laser.y0, self.velocity)
+    def path(self) -> ScanPath:
+        """The first beam's path (path.ScanPath): its centre and power at any time."""
+        return self.paths[0]
+
+    @property
+    def scan_path(self) -> bool:
+        """Whether any beam follows a scan path (a file or [scan]) rather than the straight pass."""
+        return any(p.linear is None for p in self.paths)
 
     @property
     def end_time(self) -> float:
@@ -360,18 +424,31 @@ class Scene:
         return self.laser.enabled
 
     def to_dict(self) -> dict:
+        def table(obj):
+            return {f.name: (list(v) if isinstance(v := getattr(obj, f.name), tuple) else v) for f in fields(obj)}
         out = {"name": self.name, "description": self.description}
         for section in SCHEMA:
-            if section:
-                obj = getattr(self, section)
-                out[section] = {f.name: (list(v) if isinstance(v := getattr(obj, f.name), tuple) else v)
-                                for f in fields(obj)}
+            if section == "scan":
+                if self.scan is not None:
+                    out["scan"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.scan.items()}
+            elif section == "laser" and len(self.lasers) > 1:
+                out["laser"] = [table(las) for las in self.lasers]
+            elif section:
+                out[section] = table(getattr(self, section))
         return out
 
 
+def _linear_velocity(laser, material) -> float:
+    if laser.nu > 0:
+        return laser.nu * 4.0 * material.diffusivity / laser.w0
+    return laser.velocity
+
+
 SECTION_TYPES = {"material": Material, "geometry": Geometry, "particles": Particles,
-                 "boundary": Boundary, "sph": SPH, "laser": Laser, "surface": Surface, "run": Run}
+                 "boundary": Boundary, "sph": SPH, "laser": Laser, "surface": Surface, "output": Output,
+                 "run": Run}
 # The effects' tables join the schema: an effect brings its own keys (effects/base.py).
+CORE_TABLES = tuple(SCHEMA)
 for _table, _spec in effect_tables().items():
     if _table in SCHEMA:
         raise RuntimeError(f"effect table {_table!r} clashes with a scene table")
@@ -421,18 +498,32 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 
 def _apply_override(doc: dict, key: str, value: Any) -> None:
+    """Set doc[section][name] = value; ``laser.N.key`` (N from 1) picks one beam of a [[laser]]
+    array, and ``laser.key`` on an array sets it for every beam."""
     parts = key.split(".")
+    beam = None
+    if len(parts) == 3 and parts[0] == "laser" and parts[1].isdigit():
+        beam, parts = int(parts[1]), ["laser", parts[2]]
     if len(parts) == 1:
         section, name = "", parts[0]
     elif len(parts) == 2:
         section, name = parts
     else:
-        raise SceneError(f"--set {key}: keys have the form section.key")
+        raise SceneError(f"--set {key}: keys have the form section.key (laser.N.key for beam N)")
     if section not in SCHEMA:
         raise SceneError(f"--set {key}: unknown section {section!r}{_suggest(section, SCHEMA)}")
     if name not in SCHEMA[section]:
         raise SceneError(f"--set {key}: unknown key{_suggest(name, SCHEMA[section])}")
     target = doc.setdefault(section, {}) if section else doc
+    if section == "laser" and isinstance(target, list):
+        if beam is not None and not 1 <= beam <= len(target):
+            raise SceneError(f"--set {key}: the scene has {len(target)} beams (laser.1 .. laser.{len(target)})")
+        for i, table in enumerate(target):
+            if beam is None or i == beam - 1:
+                table[name] = value
+        return
+    if beam is not None and beam != 1:
+        raise SceneError(f"--set {key}: the scene has one beam (laser.1)")
     if not isinstance(target, dict):
         raise SceneError(f"{section}: expected a table")
     target[name] = value
@@ -460,50 +551,151 @@ def resolve_method(sph: dict, shape: str) -> dict:
     return {k: (chosen[k] if v == "auto" and k in chosen else v) for k, v in sph.items()}
 
 
+def _convert_table(section: str, given: dict, prefix: str) -> dict:
+    """A table's given values -> every key converted and checked (defaults filled in); errors
+    name ``prefix.key``."""
+    spec = SCHEMA[section]
+    for sub in given:
+        if sub not in spec:
+            raise SceneError(f"{prefix}.{sub}: unknown key{_suggest(sub, spec)}" if prefix
+                             else f"{sub}: unknown key{_suggest(sub, list(spec) + [s for s in SCHEMA if s])}")
+    out = {}
+    for name, (kind, default, check) in spec.items():
+        path = f"{prefix}.{name}" if prefix else name
+        v = _convert(path, kind, given[name]) if name in given else default
+        if check is not None and v != "auto":
+            pred, what = check
+            if not pred(v):
+                raise SceneError(f"{path}: {what}, got {v!r}")
+        out[name] = v
+    return out
+
+
+def _beam_tables(doc: dict) -> list:
+    """The laser tables as given: [laser] (one beam) or [[laser]] (several), each with the
+    raster of its own ``scan`` sub-table or of the top-level [scan] (one beam only)."""
+    given = doc.get("laser")
+    if given is None:
+        beams = [{"enabled": False}]
+    elif isinstance(given, dict):
+        beams = [dict(given)]
+    elif isinstance(given, list) and given and all(isinstance(b, dict) for b in given):
+        beams = [dict(b) for b in given]
+    else:
+        raise SceneError("laser: expected a [laser] table or a [[laser]] array of tables")
+    top_scan = doc.get("scan")
+    if top_scan is not None and not isinstance(top_scan, dict):
+        raise SceneError("scan: expected a table")
+    if top_scan is not None:
+        if len(beams) > 1:
+            raise SceneError("scan: with several [[laser]] beams give each its own [laser.scan] table")
+        if "scan" in beams[0]:
+            raise SceneError("scan: given both as [scan] and [laser.scan]")
+        beams[0]["scan"] = top_scan
+    return beams
+
+
+def _resolve_file(name: str, source: str, key: str) -> Path:
+    """A path file named in a scene: relative to the scene file's folder, else to the working
+    directory."""
+    p = Path(name).expanduser()
+    candidates = [p] if p.is_absolute() else ([Path(source).parent / p] if source else []) + [Path.cwd() / p]
+    for c in candidates:
+        if c.is_file():
+            return c
+    where = " or ".join(repr(str(c)) for c in candidates)
+    raise SceneError(f"{key}: scan-path file {name!r} not found (looked for {where})")
+
+
+def _beam_path(las: Laser, raster: dict | None, prefix: str, material: Material, end_time, source: str):
+    """The beam's ScanPath from its [scan] raster, its path file, or x0/y0/velocity."""
+    straight = las.velocity > 0 or las.nu > 0 or las.x0 != 0 or las.y0 != 0
+    if raster is not None or las.path:
+        if raster is not None and las.path:
+            raise SceneError(f"{prefix}.path: give a path file or a [scan] raster, not both")
+        if straight:
+            raise SceneError(f"{prefix}.path: a beam on a scan path takes its positions from the path; "
+                             "drop laser.x0, y0, velocity and nu")
+    if raster is not None:
+        validate_raster(raster)
+        return raster_path(raster, las.power)
+    if las.path:
+        if las.path_format not in PATH_FORMATS:
+            raise SceneError(f"{prefix}.path_format: " + ("required with laser.path" if not las.path_format
+                             else f"unknown format {las.path_format!r}{_suggest(las.path_format, PATH_FORMATS)}")
+                             + "; one of " + ", ".join(PATH_FORMATS))
+        return read_scan_path(_resolve_file(las.path, source, f"{prefix}.path"), las.path_format, las.power)
+    if las.path_format:
+        raise SceneError(f"{prefix}.path_format: given without laser.path")
+    return ScanPath.linear_pass(las.x0, las.y0, _linear_velocity(las, material), end_time, las.power)
+
+
+def _resolve_times(run: dict, material: Material, w0: float, paths_end: float | None) -> dict:
+    """end_tau and output_every_tau as numbers, from the seconds keys, the path's end or the
+    defaults (see SCHEMA["run"])."""
+    unit = w0 ** 2 / (4.0 * material.diffusivity)        # seconds per tau
+    out = dict(run)
+    if run["end_time"] != "auto":
+        out["end_tau"] = run["end_time"] / unit
+    elif run["end_tau"] == "auto":
+        out["end_tau"] = paths_end / unit if paths_end else 4.0
+    if run["output_every"] != "auto":
+        out["output_every_tau"] = run["output_every"] / unit
+    elif run["output_every_tau"] == "auto":
+        out["output_every_tau"] = 0.2
+    return out
+
+
 def scene_from_dict(doc: dict, source: str = "") -> Scene:
-    values: dict[str, dict[str, Any]] = {s: {} for s in SCHEMA}
+    given: dict[str, dict[str, Any]] = {s: {} for s in SCHEMA}
     for key, value in doc.items():
+        if key in ("laser", "scan"):
+            continue
         if isinstance(value, dict):
             if key not in SCHEMA or key == "":
                 raise SceneError(f"[{key}]: unknown table{_suggest(key, [s for s in SCHEMA if s])}")
-            for sub, v in value.items():
-                if sub not in SCHEMA[key]:
-                    raise SceneError(f"{key}.{sub}: unknown key{_suggest(sub, SCHEMA[key])}")
-                values[key][sub] = v
+            given[key] = value
         else:
             if key not in SCHEMA[""]:
                 options = list(SCHEMA[""]) + [s for s in SCHEMA if s]
                 raise SceneError(f"{key}: unknown key{_suggest(key, options)}")
-            values[""][key] = value
-    if "laser" not in doc:
-        values["laser"].setdefault("enabled", False)
+            given[""][key] = value
 
-    converted: dict[str, dict[str, Any]] = {}
-    for section, spec in SCHEMA.items():
-        converted[section] = {}
-        for name, (kind, default, check) in spec.items():
-            path = f"{section}.{name}" if section else name
-            if name in values[section]:
-                v = _convert(path, kind, values[section][name])
-            else:
-                v = default
-            if check is not None and v != "auto":
-                pred, what = check
-                if not pred(v):
-                    raise SceneError(f"{path}: {what}, got {v!r}")
-            converted[section][name] = v
-
+    converted = {s: _convert_table(s, given[s], s) for s in SCHEMA if s not in ("laser", "scan")}
+    beams = _beam_tables(doc)
+    several = len(beams) > 1
+    lasers, rasters = [], []
+    for i, table in enumerate(beams):
+        prefix = f"laser[{i + 1}]" if several else "laser"
+        raster = table.pop("scan", None)
+        if raster is not None and not isinstance(raster, dict):
+            raise SceneError(f"{prefix}.scan: expected a table")
+        lasers.append(Laser(**_convert_table("laser", table, prefix)))
+        rasters.append(None if raster is None else _convert_table("scan", raster, "scan" if not several
+                                                                  else f"{prefix}.scan"))
     converted["sph"] = resolve_method(converted["sph"], converted["geometry"]["shape"])
-    sections = {s: SECTION_TYPES[s](**converted[s]) for s in SECTION_TYPES}
+    material = Material(**converted["material"])
+    w0 = lasers[0].w0
+    # the scan paths first (they may set the run's end), then the straight passes (they last the run)
+    prefixes = [f"laser[{i + 1}]" if several else "laser" for i in range(len(lasers))]
+    scanned = {i: _beam_path(las, r, prefixes[i], material, 0.0, source)
+               for i, (las, r) in enumerate(zip(lasers, rasters)) if r is not None or las.path}
+    run = _resolve_times(converted["run"], material, w0, max((p.t_end for p in scanned.values()), default=None))
+    end_time = run["end_tau"] * w0 ** 2 / (4.0 * material.diffusivity)
+    paths = tuple(scanned[i] if i in scanned else _beam_path(las, None, prefixes[i], material, end_time, source)
+                  for i, las in enumerate(lasers))
+    converted["run"] = run
+    sections = {s: SECTION_TYPES[s](**converted[s]) for s in SECTION_TYPES if s not in ("laser", "material")}
     tables = {t: EXTENSION_TYPES[t](**converted[t]) for t in EXTENSION_TYPES}
     scene = Scene(name=converted[""]["name"], description=converted[""]["description"],
-                  source=source, tables=tables, **sections)
+                  source=source, tables=tables, material=material, laser=lasers[0], lasers=tuple(lasers),
+                  paths=paths, scan=rasters[0] if not several else None, **sections)
     _check_consistency(scene)
     return scene
 
 
 def _check_consistency(scene: Scene) -> None:
-    g, las = scene.geometry, scene.laser
+    g = scene.geometry
     dx = scene.dx
     nx, ny, nz = scene.lattice_shape
     if g.size[2] < 0.5 * dx:
@@ -518,25 +710,55 @@ def _check_consistency(scene: Scene) -> None:
                              f"fit on the base {g.size[0]:.3g} x {g.size[1]:.3g} m")
         if g.radius < 2 * dx:
             raise SceneError(f"geometry.radius: {g.radius:.3g} m is less than two particle spacings")
-    if las.velocity > 0 and las.nu > 0:
-        raise SceneError("laser.nu: give either laser.velocity or laser.nu, not both")
-    if las.enabled:
+    several = len(scene.lasers) > 1
+    enabled = [las for las in scene.lasers if las.enabled]
+    if several and len(enabled) != len(scene.lasers):
+        raise SceneError("laser.enabled: every beam of a [[laser]] array must be enabled (drop the others)")
+    for i, las in enumerate(enabled):
+        key = f"laser[{i + 1}]" if several else "laser"
+        if las.velocity > 0 and las.nu > 0:
+            raise SceneError(f"{key}.nu: give either laser.velocity or laser.nu, not both")
         d = las.direction
         if g.shape == "cuboid" and las.depth != "detect" and not (d[0] == 0 and d[1] == 0 and d[2] < 0):
-            raise SceneError("laser.direction: a beam not along -z needs laser.depth = \"detect\"")
-        for key, pos, half in (("x0", las.x0, g.size[0] / 2), ("y0", las.y0, g.size[1] / 2)):
-            if abs(pos) > half + 2 * las.w0:
-                raise SceneError(f"laser.{key}: the spot at {pos:.3g} m misses the body "
-                                 f"(half-width {half:.3g} m)")
-        travel = scene.velocity * scene.end_time
-        if las.x0 + travel > g.size[0] / 2 + 2 * las.w0:
-            raise SceneError(f"laser.velocity: the spot travels {travel:.3g} m and leaves the body "
-                             f"(half-length {g.size[0] / 2:.3g} m) before run.end_tau")
+            raise SceneError(f"{key}.direction: a beam not along -z needs laser.depth = \"detect\"")
         if las.depth == "plane" and g.shape != "cuboid":
-            raise SceneError("laser.depth: \"plane\" needs a flat top (geometry.shape = \"cuboid\"); "
+            raise SceneError(f"{key}.depth: \"plane\" needs a flat top (geometry.shape = \"cuboid\"); "
                              "use \"detect\" or \"auto\"")
-    if "zmax" in scene.boundary.dirichlet and las.enabled:
+        if several and las.depth != scene.laser.depth:
+            raise SceneError(f"{key}.depth: every beam must use the same entry depth ({scene.laser.depth!r})")
+        if several and las.direction != scene.laser.direction:
+            raise SceneError(f"{key}.direction: every beam must share the first beam's direction")
+    if "zmax" in scene.boundary.dirichlet and scene.has_laser:
         raise SceneError("boundary.dirichlet: the laser enters through zmax, which cannot be a wall")
+
+
+def spot_leaves_body(scene) -> list:
+    """One message per beam whose lit spot centre leaves the body's top footprint before the run's
+    end (it then deposits nothing there; the run goes on)."""
+    g = scene.geometry
+    half_x, half_y = g.size[0] / 2, g.size[1] / 2
+    out = []
+    for i, (las, path) in enumerate(zip(scene.lasers, scene.paths)):
+        if not las.enabled:
+            continue
+        times = []
+        for ta, tb, seg in path.pieces(path.t_start, scene.end_time):
+            if seg.power <= 0:
+                continue
+            ts = np.linspace(ta, tb, 33)
+            x, y = path.centre(ts)
+            off = (np.abs(x) > half_x + 2 * las.w0) | (np.abs(y) > half_y + 2 * las.w0)
+            if g.shape == "hemisphere":
+                off |= np.hypot(x, y) > g.radius + 2 * las.w0
+            if off.any():
+                times.append(float(ts[np.argmax(off)]))
+                break
+        if times:
+            x, y = path.centre(times[0])
+            out.append(f"laser{'' if len(scene.lasers) == 1 else f' {i + 1}'}: the spot leaves the body at "
+                       f"t = {times[0]:.4g} s (x = {float(x):.3g}, y = {float(y):.3g} m); it deposits nothing "
+                       "while off the body")
+    return out
 
 
 def load_scene(case: str, overrides=()) -> Scene:

@@ -18,6 +18,7 @@ from petsc4py import PETSc
 
 from .errors import SceneError
 from .geometry import build_particles
+from .laser import SPOT_TRAVEL_W0
 from .partition import make_layout
 from .problem import build_problem
 from .stability import stability_bound, with_rate
@@ -74,12 +75,19 @@ def state_term_rate(problem, heat_capacity, comm) -> float:
     return comm.allreduce(local, op=MPI.MAX)
 
 
+def spot_step(scene) -> float | None:
+    """The longest step over which no lit spot moves more than SPOT_TRAVEL_W0 of its radius."""
+    steps = [SPOT_TRAVEL_W0 * las.w0 / path.max_lit_speed for las, path in zip(scene.lasers, scene.paths)
+             if las.enabled and path.max_lit_speed > 0]
+    return min(steps, default=None)
+
+
 def time_step(scene, ts_type, bound, allow_unstable=False) -> float:
     """The scene's run.dt ("auto": stepping.auto_time_step), or -ts_time_step; an explicit step above
     the stability limit is refused unless allowed."""
     dt = scene.run.dt
     if dt == "auto":
-        spot = 0.1 * scene.laser.w0 / scene.velocity if scene.has_laser and scene.velocity > 0 else None
+        spot = spot_step(scene)
         dt = auto_time_step(ts_type, bound.dt_stable, scene.time_of_tau(1.0), spot)
     opts, key = PETSc.Options(), "run.dt"
     if opts.hasName("ts_time_step"):

@@ -18,8 +18,9 @@ from mpi4py import MPI
 
 from . import paper, reference
 from .march import Progress, march
-from .observers import (AnalyticError, BeamCentre, FieldFiles, MaximumPrinciple, ProbeFile, Snapshots,
-                        SurfaceHistory)
+from .observers import (AnalyticError, BeamCentre, FieldFiles, HotRegion, MaximumPrinciple, Notices,
+                        ProbeFile, ProbeHistories, Snapshots, SurfaceHistory)
+from .scene import spot_leaves_body
 from .probes import Probes
 from .results import final_arrays, summarise, write_results
 from .simulation import RankZeroViews, set_up
@@ -36,18 +37,26 @@ class RunResult:
 
 
 def observers_for(sim, out_dir, write_fields, keep, say) -> list:
-    """The observers a run's scene and options call for (rank 0; none elsewhere)."""
+    """The observers a run's scene and options call for (rank 0; elsewhere only the probe histories,
+    which every rank feeds at every step)."""
     scene = sim.scene
+    per_step = []
+    if scene.output.probe_points:
+        per_step.append(ProbeHistories(scene, sim))
+        sim.stepper.monitors += per_step
     if sim.comm.rank != 0:
-        return []
+        return per_step
     t_floor = min(0.0, sim.wall_temperature)
-    obs = [MaximumPrinciple(t_floor, sim.ts_type, sim.dt, say)]
+    obs = [Notices(spot_leaves_body(scene), say), MaximumPrinciple(t_floor, sim.ts_type, sim.dt, say)]
     if scene.has_laser:
         probes = Probes(scene, sim.views.cell, sim.views.depth, sim.particles.dx)
         obs += [BeamCentre(probes), ProbeFile(probes, sim.views.x),
                 SurfaceHistory(scene, sim.views, sim.particles.dx)]
         if reference.analytic_applies(scene):
             obs.append(AnalyticError(scene, sim.views, sim.particles.dx))
+    if scene.output.threshold > 0:
+        obs.append(HotRegion(scene, sim.views, sim.particles.dx))
+    obs += per_step
     if out_dir is not None and write_fields:
         obs.append(FieldFiles(out_dir, sim.particles, sim.wall_temperature))
     if keep:

@@ -115,6 +115,7 @@ class Stepper:
         self.should_stop = should_stop         # callable: stop after this step (e.g. SIGTERM)
         self.state = StepState()
         self.failure = None
+        self.monitors = []                     # callables (t, T of the owned rows) after every step, all ranks
         self.S = mat.createVecLeft()          # step-averaged source, W
         self.q = self.S.duplicate()           # S / M, K/s (explicit form)
         self.Minv = self.M.copy()
@@ -122,6 +123,7 @@ class Stepper:
         self._work = np.zeros(self.S.getLocalSize())
         self.ts = self._make_ts()
         self._static_source = not any(s.moving for s in self.sources)
+        self._source_on = True          # S (and q) hold a source; False: both are zero
         self._set_source(0.0, self.dt)
 
     # -- set-up --------------------------------------------------------------------------
@@ -165,7 +167,8 @@ class Stepper:
 
     def _rhs(self, ts, t, u, f):                  # explicit: f = M^-1 (L u + S + terms(u))
         self.mat.mult(u, f)
-        f.axpy(1.0, self.q)
+        if self._source_on:
+            f.axpy(1.0, self.q)
         extra = self._state_power(t, u)
         if extra is not None:
             with f as farr:
@@ -176,7 +179,8 @@ class Stepper:
         f.scale(-1.0)
         self._mdot.pointwiseMult(self.M, udot)
         f.axpy(1.0, self._mdot)
-        f.axpy(-1.0, self.S)
+        if self._source_on:
+            f.axpy(-1.0, self.S)
         extra = self._state_power(t, u)
         if extra is not None:
             with f as farr:
@@ -197,6 +201,16 @@ class Stepper:
         P.setDiagonal(d, addv=PETSc.InsertMode.ADD_VALUES)
 
     def _set_source(self, t0, t1):
+        """S = the sources' average over [t0, t1].  With every source off in the step (a laser-off
+        jump, a dwell, the cool-down) no source work is done: S and q are zeroed once and left."""
+        if not any(src.lit(t0, t1) for src in self.sources):
+            if self._source_on:
+                self.S.zeroEntries()
+                self.q.zeroEntries()
+                self._source_on = False
+            self.state.source_power = 0.0
+            return
+        self._source_on = True
         with self.S as array:                       # straight into the Vec, no copy
             array[:] = 0.0
             local = 0.0
@@ -257,6 +271,8 @@ class Stepper:
             self.failure = RunFailure(f"step {st.step}, t = {t_new:.6g} s: {cause}", st.step, t_new, cause)
             ts.setConvergedReason(PETSc.TS.ConvergedReason.DIVERGED_STEP_REJECTED)
             return
+        for monitor in self.monitors:
+            monitor(t_new, u.getArray(readonly=True))
         if self.progress is not None:
             self.progress(st)
         if self.should_stop is not None and self.should_stop():

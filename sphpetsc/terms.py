@@ -3,7 +3,8 @@ step (the stepper sees only these protocols, never which physics a term is):
 
 * ``SourceTerm``: independent of the temperature, averaged over each step (the laser: the energy of
   a step is exact whatever dt and whatever the scheme, since every stage sees the step's average);
-  ``moving`` False means it is evaluated once for the whole run.
+  ``moving`` False means it is evaluated once for the whole run; ``lit(t0, t1)`` False means it is
+  zero over the step, which then does no source work at all.
 * ``StateTerm``: depends on the temperature (surface losses; later k(T), latent heat): evaluated at
   each stage's state, with its Jacobian's diagonal for the implicit schemes, and its power for the
   energy audit.
@@ -25,6 +26,9 @@ class SourceTerm(Protocol):
 
     def fill(self, t0: float, t1: float, out: np.ndarray) -> float:
         """Write the power per row [W], averaged over [t0, t1], into ``out``; return its sum."""
+
+    def lit(self, t0: float, t1: float) -> bool:
+        """Whether the term is non-zero anywhere in [t0, t1)."""
 
 
 @runtime_checkable

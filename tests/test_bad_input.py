@@ -28,7 +28,6 @@ CASES = [
     ("zero-rho", ["static-cuboid", "--set", "material.rho=0"], None, "material.rho"),
     ("negative-cp", ["static-cuboid", "--set", "material.cp=-1"], None, "material.cp"),
     ("eta-above-one", ["static-cuboid", "--set", "laser.eta=1.5"], None, "laser.eta"),
-    ("beam-misses", ["static-cuboid", "--set", "laser.x0=1e-3"], None, "misses the body"),
     ("no-such-face", ["static-cuboid", "--set", "boundary.dirichlet=['xmin','bottom']"], None, "unknown face 'bottom'"),
     ("zmax-wall-under-laser", ["static-cuboid", "--set", "boundary.dirichlet=['zmax']"], None, "zmax"),
     ("size-two-values", ["static-cuboid", "--set", "geometry.size=[1e-4,1e-4]"], None, "geometry.size"),

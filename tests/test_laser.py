@@ -7,7 +7,7 @@ import pytest
 from sphpetsc.geometry import build_particles
 from sphpetsc.absorption import absorbed_power
 from sphpetsc.laser import Beam, Deposition
-from sphpetsc.path import LinearPath
+from sphpetsc.path import ScanPath
 from sphpetsc.scene import load_scene
 
 
@@ -18,7 +18,7 @@ def _deposit(overrides, t0=0.0, t1=5e-7):
     p = build_particles(s)
     cell = p.cell[:p.n_solid]
     dep = Deposition(lateral=cell[:, :2], depth=-cell[:, 2], dx=p.dx)
-    beam = Beam.from_scene(s)
+    beam, = Beam.all_from_scene(s)
     return s, cell, dep.power(beam, t0, t1), absorbed_power(s, t0, t1)
 
 
@@ -63,7 +63,8 @@ def test_spot_far_off_the_body_deposits_nothing(point_mode, radius):
     cell = p.cell[:p.n_solid]
     nodes = tuple(np.unique(cell[:, a]) for a in (0, 1)) if point_mode else None
     dep = Deposition(lateral=cell[:, :2], depth=-cell[:, 2], dx=p.dx, nodes=nodes)
-    beam = dataclasses.replace(Beam.from_scene(s), path=LinearPath(-1e-2, 0.0, s.velocity))   # 1000 w0 away
+    beam = dataclasses.replace(Beam.all_from_scene(s)[0],
+                               path=ScanPath.linear_pass(-1e-2, 0.0, s.velocity, s.end_time, s.laser.power))   # 1000 w0 away
     out = np.full(cell.shape[0], np.nan)
     assert dep.fill(beam, 0.0, 5e-7, out) == 0.0
     assert np.all(out == 0.0)

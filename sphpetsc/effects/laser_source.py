@@ -1,5 +1,6 @@
 """The laser as a source term that acts at every step: built once for a static spot, integrated
-over each step for a moving one (laser.py: Beam, Deposition, ColumnNormalised)."""
+over each step for one on a path, summed over the beams (laser.py: Beam, Deposition,
+ColumnNormalised, BeamSource)."""
 
 from __future__ import annotations
 
@@ -23,8 +24,9 @@ class LaserSource(Effect):
         return ("term:laser",)
 
     def label(self, scene):
-        return ("laser_moving" if scene.velocity else "laser_static") + (
-            "+radius_caustic" if scene.laser.radius == "caustic" else "")
+        kind = "path" if scene.scan_path else ("moving" if scene.velocity else "static")
+        return (f"laser_{kind}" + (f"x{len(scene.lasers)}" if len(scene.lasers) > 1 else "")
+                + ("+radius_caustic" if scene.laser.radius == "caustic" else ""))
 
     def build(self, ctx):
         s, entry, dx = ctx.scene, ctx["entry"], ctx.particles.dx
@@ -36,4 +38,4 @@ class LaserSource(Effect):
         if entry.reached_all is not None:       # a detected depth: normalise each beam column
             deposition = column_deposition(deposition, entry.lateral_all, entry.reached_all, ctx.comm,
                                            ctx.owned)
-        return {"term:laser": BeamSource(deposition, Beam.from_scene(s))}
+        return {"term:laser": BeamSource(deposition, Beam.all_from_scene(s), s.end_time)}
