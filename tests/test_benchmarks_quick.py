@@ -152,3 +152,17 @@ def test_quick_benchmarks(tmp_path):
     for heading in ("Memory bandwidth", "bandwidth bound", "write-allocate", "Bound = ", "PySPH",
                     "Set-up cost", "1 rank against 2 ranks", "Targets"):
         assert heading in table
+
+
+def test_path_step_benchmark_runs_and_records(tmp_path):
+    """benchmarks.performance.path_step at a small size (the figure itself is the 1e6 run's): both
+    step times recorded, every timed path step on the lit first track, the fill timed."""
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.performance.path_step", "--per-side", "20",
+                           "--repeats", "3", "--steps", "5", "--results", str(tmp_path)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert proc.returncode in (0, 1), proc.stderr           # 1: the small case missed the target
+    data = json.loads((tmp_path / "path_step.json").read_text())
+    assert data["timed_on_first_track"] and data["path_effects"][-1] == "laser_path"
+    assert len(data["step_s"]["path"]) == len(data["step_s"]["static"]) == 3
+    assert data["ratio_path_over_static"] > 0 and data["source_fill_s"]["median"] > 0
+    assert (tmp_path / "path_step.md").read_text().count("path / static") == 1

@@ -21,6 +21,7 @@ import argparse
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import petsc4py
 
@@ -31,7 +32,7 @@ from mpi4py import MPI  # noqa: E402
 from sphpetsc.scene import load_scene  # noqa: E402
 from sphpetsc.simulation import set_up  # noqa: E402
 
-from ..common import record  # noqa: E402
+from ..common import RESULTS, record  # noqa: E402
 
 RASTER = ["scan.tracks=5", "scan.track_length=4e-5", "scan.hatch=2e-5", "scan.speed=0.15",
           "scan.jump_speed=1.0", "scan.dwell=5e-5"]
@@ -59,6 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--per-side", type=int, default=126)
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--results", type=Path, default=RESULTS, help="folder of the JSON and table")
     args = ap.parse_args(argv)
     static_scene, static = _simulation(args.per_side, [])
     path_scene, path = _simulation(args.per_side, RASTER)
@@ -72,6 +74,7 @@ def main(argv=None) -> int:
     for _ in range(args.repeats):
         times["static"].append(_turn(static, args.steps))
         times["path"].append(_turn(path, args.steps))
+    lit_and_moving = path_scene.path.lit(0.0, path.stepper.state.t) and path.stepper.state.t <= first_track.t1
     source = next(t for t in path.problem.terms if t.name == "laser")
     out = np.empty(path.layout.n_local)
     fills = []
@@ -87,7 +90,8 @@ def main(argv=None) -> int:
             "steps_per_turn": args.steps, "dt": path.dt, "step_s": times, "median_step_s": med,
             "ratio_path_over_static": ratio, "ratio_per_turn": ratios,
             "source_fill_s": {"median": statistics.median(fills), "min": min(fills), "max": max(fills)},
-            "path_effects": [name for name, _ in path.problem.effects], "target": 1.3}
+            "path_effects": [name for name, _ in path.problem.effects], "timed_on_first_track": lit_and_moving,
+            "target": 1.3}
     lines = [f"# Explicit step with a beam on a scan path vs the static beam ({static.particles.n_solid} "
              "particles, 1 process)", "",
              "`python -m benchmarks.performance.path_step` (results/path_step.json).  Both simulations built by "
@@ -98,7 +102,7 @@ def main(argv=None) -> int:
         lines.append(f"| {k} | {1e3 * med[k]:.1f} | {1e3 * min(times[k]):.1f} .. {1e3 * max(times[k]):.1f} |")
     lines += ["", f"**path / static = {ratio:.3f}** (per turn {min(ratios):.3f} .. {max(ratios):.3f}; target "
               f"<= 1.3); the source fill alone {1e3 * statistics.median(fills):.1f} ms a step.", ""]
-    record("path_step", data, "\n".join(lines))
+    record("path_step", data, "\n".join(lines), results=args.results)
     return 0 if ratio <= 1.3 else 1
 
 
