@@ -2,7 +2,8 @@
 
 Particles sit at the centres of the cubic cells (side dx) that tile the body (SPEC section 4),
 so the body's surface is the outer faces of those cells.  Frame: origin at the top of the body
-on the beam axis at t = 0 (the cuboid's top-face centre, the hemisphere's apex), z up.
+on the beam axis at t = 0 (the cuboid's top-face centre, the hemisphere's apex, the powder
+layer's nominal top), z up.
 
 Wall particles are the cells of the lattice continued beyond each Dirichlet face, as many layers
 as the kernel support 2h covers; a cell beyond several faces (an edge or corner) is a wall cell
@@ -15,6 +16,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from .kernels import SUPPORT
 from .errors import SceneError
@@ -31,6 +34,7 @@ class Particles:
     cp: np.ndarray
     k: np.ndarray
     dx: float
+    warnings: tuple = ()   # what the build changed in the body (floating spheres dropped)
 
     @property
     def n(self) -> int:
@@ -90,12 +94,63 @@ def base_top(scene) -> float:
     """z of the top face of the body's flat part: 0 for the cuboid; for the hemisphere the lattice
     is aligned with the apex (cell faces at z = 0, -dx, ...), so the base's top face is the cell face
     above the first layer centred below the sphere's equator z = -R: within half a cell of -R,
-    above or below it (0.42 dx above at the default 37 per side)."""
+    above or below it (0.42 dx above at the default 37 per side).  For the powder layer the
+    substrate's top (-layer_thickness) rounded to the nearest cell face."""
+    dx = scene.dx
     if scene.geometry.shape == "cuboid":
         return 0.0
-    dx = scene.dx
+    if scene.geometry.shape == "powder_layer":
+        return -round(-scene.packing.substrate[3] / dx) * dx
     k0 = math.floor(scene.geometry.radius / dx - 0.5) + 1      # first layer centred below -R
     return -k0 * dx
+
+
+def _cells_above_base(scene, z_top, height):
+    """Centres of the lattice cells above the base's top face up to ``height`` above it."""
+    dx = scene.dx
+    nx, ny, _ = scene.lattice_shape
+    n_up = max(0, int(math.ceil(height / dx - 1e-9)))
+    i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(1, n_up + 1), indexing="ij")
+    return _centres(np.column_stack([i.ravel(), j.ravel(), -k.ravel()]), scene, z_top)
+
+
+def sphere_of(points, centres, radii) -> np.ndarray:
+    """Index of a sphere containing each point (the lowest index where several do; -1: none)."""
+    out = np.full(len(points), -1, dtype=np.int64)
+    if len(radii) == 0 or len(points) == 0:
+        return out
+    tree = cKDTree(points)
+    for j in range(len(radii) - 1, -1, -1):          # backwards: the lowest index is written last
+        inside = tree.query_ball_point(centres[j], radii[j] * (1 + 1e-12))
+        out[inside] = j
+    return out
+
+
+def _powder_cells(scene):
+    """The substrate's cells and the cells above it whose centres lie in a sphere (solid radii),
+    without the cells of bodies that touch nothing: a sphere (or cluster) whose cells share no face
+    with the rest of the body conducts nowhere and is dropped, with a warning."""
+    dx = scene.dx
+    z_top = base_top(scene)
+    base = _centres(_cuboid_cells(scene), scene, z_top)
+    packing = scene.packing
+    top = float(np.max(packing.centres[:, 2] + packing.solid_radii)) if len(packing.radii) else z_top
+    above = _cells_above_base(scene, z_top, top - z_top)
+    above = above[sphere_of(above, packing.centres, packing.solid_radii) >= 0]
+    solid = np.vstack([base, above])
+    ijk = np.round((solid - solid.min(axis=0)) / dx).astype(np.int64)
+    grid = np.zeros(tuple(ijk.max(axis=0) + 1), dtype=bool)
+    grid[tuple(ijk.T)] = True
+    labels, n = ndimage.label(grid)           # face-connected components
+    own = labels[tuple(ijk.T)]
+    keep = own == own[0]                      # the substrate's component (the base is one block)
+    warnings = ()
+    if not keep.all():
+        dropped = int(np.count_nonzero(~keep))
+        spheres = set(sphere_of(solid[~keep], packing.centres, packing.solid_radii).tolist()) - {-1}
+        warnings = (f"powder: {len(spheres)} sphere(s) touch neither the substrate nor a sphere that does "
+                    f"({dropped} particles): dropped, since they would conduct nowhere",)
+    return solid[keep], warnings
 
 
 def _material(scene, x):
@@ -110,10 +165,14 @@ def _material(scene, x):
 def build_particles(scene) -> Particles:
     """Deterministic: every rank builds the same lattice (cheap next to the pair search)."""
     dx = scene.dx
+    warnings = ()
     if scene.geometry.shape == "cuboid":
         z_top = 0.0
         solid = _centres(_cuboid_cells(scene), scene, z_top)
         walls = _centres(_wall_cells(scene), scene, z_top)
+    elif scene.geometry.shape == "powder_layer":
+        solid, warnings = _powder_cells(scene)
+        walls = _centres(_wall_cells(scene), scene, base_top(scene))
     else:
         # The lattice is aligned with the apex (its top cell face at z = 0, the body's top), so
         # the beam enters a cell face at the apex; the dome's cells are those whose centres lie
@@ -121,10 +180,7 @@ def build_particles(scene) -> Particles:
         radius = scene.geometry.radius
         z_top = base_top(scene)
         base = _centres(_cuboid_cells(scene), scene, z_top)
-        nx, ny, _ = scene.lattice_shape
-        n_up = int(round(-z_top / dx))
-        i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(1, n_up + 1), indexing="ij")
-        dome = _centres(np.column_stack([i.ravel(), j.ravel(), -k.ravel()]), scene, z_top)
+        dome = _cells_above_base(scene, z_top, -z_top)
         r2 = dome[:, 0] ** 2 + dome[:, 1] ** 2 + (dome[:, 2] + radius) ** 2
         dome = dome[r2 <= radius ** 2]
         solid = np.vstack([base, dome])
@@ -141,13 +197,13 @@ def build_particles(scene) -> Particles:
     wall[solid.shape[0]:] = True
     rho, cp, k = _material(scene, cell)
     return Particles(x=x, cell=cell, wall=wall, volume=np.full(x.shape[0], dx ** 3),
-                     rho=rho, cp=cp, k=k, dx=dx)
+                     rho=rho, cp=cp, k=k, dx=dx, warnings=warnings)
 
 
 def free_planes(scene):
     """The planar free faces of the body as (axis, value, zmax) for mirror ghosts: the cuboid's
-    faces that are not Dirichlet; for the hemisphere, its base's sides and bottom (the ghosts
-    restricted to the base, below the dome)."""
+    faces that are not Dirichlet; for the hemisphere and the powder layer, the base's sides and
+    bottom (the ghosts restricted to the base, below the dome or the spheres)."""
     lx, ly, lz = scene.body_size
     faces = set(scene.boundary.dirichlet)
     if scene.geometry.shape == "cuboid":

@@ -5,7 +5,8 @@ xi = x / w0 along the surface, zeta = alpha * depth, tau = 4 D t / w0^2, T in K.
 * ``depth_profiles.png``: temperature against depth at xi = 0, 0.78, 1.57 (from the spot centre)
   at the last output time;
 * ``centre_history.png``: the beam-centre surface temperature against tau;
-* on a scan path or with several beams, and with output.threshold: plots_process.py's figures.
+* on a scan path or with several beams, with output.threshold, and for a powder bed:
+  plots_process.py's figures.
 With the analytic reference as lines wherever it applies (flat top, constant radius).
 """
 
@@ -91,4 +92,6 @@ def make_plots(out_dir, scene, views, dx, snapshots, history) -> list:
         files.append(plots_process.path_figure(out_dir, scene))
     if scene.output.threshold > 0:
         files += plots_process.hot_region_figures(out_dir, scene, views, dx, snapshots)
+    if scene.geometry.shape == "powder_layer":
+        files.append(plots_process.bed_figure(out_dir, scene, views, dx, snapshots))
     return files

@@ -4,7 +4,8 @@ output.threshold; the melt pool at the liquidus) in top view and mid-section at 
 * ``scan_path.png``: the top of the body with every beam's path: lit tracks as solid lines, laser-off
   moves dashed, the start marked;
 * ``hot_region_<k>.png`` (with output.threshold > 0): the top particle layer's temperature with the
-  threshold contour and the spot, and the vertical section along x through the first beam's spot.
+  threshold contour and the spot, and the vertical section along x through the first beam's spot;
+* ``powder_bed.png`` (a powder layer): the bed from above and the heated section through the beam.
 """
 
 from __future__ import annotations
@@ -84,3 +85,27 @@ def hot_region_figures(out_dir, scene, views, dx, snapshots) -> list:
         a2.set_ylabel("z [um]")
         files.append(save_figure(fig, out_dir / f"hot_region_{k:04d}.png"))
     return files
+
+
+def bed_figure(out_dir, scene, views, dx, snapshots) -> str:
+    """``powder_bed.png``: the bed from above (height of each column's top particle) and the
+    temperature in the section y = 0 at the last output time (the heated region)."""
+    tau, _, T = snapshots[-1]
+    top = surface_layer(views.depth, dx)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11.0, 4.4))
+    sc = a1.scatter(views.x[top, 0] * 1e6, views.x[top, 1] * 1e6, c=views.x[top, 2] * 1e6, s=4,
+                    marker="s", cmap="viridis")
+    fig.colorbar(sc, ax=a1, label="z of the top particle [um]")
+    _draw_paths(a1, scene, colour="r")
+    a1.set_aspect("equal")
+    a1.set_title(f"{scene.name}: the bed from above ({len(scene.packing)} spheres)")
+    a1.set_xlabel("x [um]")
+    a1.set_ylabel("y [um]")
+    rows = np.abs(views.cell[:, 1] - float(scene.path.centre(0.0)[1])) <= 0.5 * dx * _TIE
+    sc2 = a2.scatter(views.x[rows, 0] * 1e6, views.x[rows, 2] * 1e6, c=T[rows], s=9, marker="s", cmap="inferno")
+    fig.colorbar(sc2, ax=a2, label="T [K]")
+    a2.set_aspect("equal")
+    a2.set_title(f"section through the beam, tau = {tau:.3g}")
+    a2.set_xlabel("x [um]")
+    a2.set_ylabel("z [um]")
+    return save_figure(fig, out_dir / "powder_bed.png")

@@ -23,6 +23,7 @@ from typing import Any
 from .effects import effect_tables
 from .errors import SceneError
 from .path import ScanPath
+from .powder import POWDER_KEYS, make_packing
 from .raster import RASTER_KEYS, raster_path, validate_raster
 from .scanpath_files import FORMATS as PATH_FORMATS
 from .scanpath_files import read_scan_path
@@ -70,8 +71,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "contrast_x": ("float", 0.0, None),
     },
     "geometry": {
-        "shape": ("str", "cuboid", _choice("cuboid", "hemisphere")),
-        # Cuboid body, or the hemisphere's base: [Lx, Ly, Lz].
+        "shape": ("str", "cuboid", _choice("cuboid", "hemisphere", "powder_layer")),
+        # Cuboid body, or the hemisphere's base, or the powder layer's substrate: [Lx, Ly, Lz].
         "size": ("vec3", (1.0e-4, 1.0e-4, 5.0e-5), (lambda v: min(v) > 0, "must have three values > 0")),
         "radius": ("float", 5.0e-5, POSITIVE),            # hemisphere radius
     },
@@ -115,7 +116,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # dialect (scanpath_files.py); instead of x0/y0/velocity.  A [scan] table is the other way.
         "path": ("str", "", None),
         "path_format": ("str", "", None),
-        "depth": ("str", "auto", _choice("auto", "plane", "detect")),
+        # the beam-entry depth: "plane" (a declared flat top), "detect" (from the detected surface),
+        # "column" (the powder layer: solid cells above along the lattice column); "auto" picks
+        "depth": ("str", "auto", _choice("auto", "plane", "detect", "column")),
         # "point": the Gaussian sampled at the particles, normalised to the exact power (the
         # shape an SPH particle represents); "cell": integrated over each cell.  Both are exact
         # in total; in depth both are the cell integral.
@@ -133,6 +136,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
     # A raster scan (raster.py) for the laser, instead of a path file or x0/y0/velocity.
     "scan": RASTER_KEYS,
+    # The spheres of geometry.shape = "powder_layer" (powder.py).
+    "powder": POWDER_KEYS,
     # Process outputs (observers.HotRegion, observers.ProbeHistories; process_outputs.py).
     "output": {
         # the hot region (the melt pool at the liquidus) above this temperature rise at each output
@@ -196,6 +201,10 @@ def _convert(path: str, kind: str, value: Any):
     if kind == "vec3":
         if not isinstance(value, (list, tuple)) or len(value) != 3:
             raise bad("a list of three numbers")
+        return tuple(_convert(f"{path}[{i}]", "float", v) for i, v in enumerate(value))
+    if kind == "floats":
+        if not isinstance(value, (list, tuple)):
+            raise bad("a list of numbers")
         return tuple(_convert(f"{path}[{i}]", "float", v) for i, v in enumerate(value))
     if kind == "points":
         if not isinstance(value, (list, tuple)):
@@ -346,6 +355,8 @@ class Scene:
     lasers: tuple = ()        # every beam ([[laser]]); ``laser`` is the first
     paths: tuple = ()         # path.ScanPath of each beam
     scan: Any = None          # the [scan] table's values (a dict) when the scene has one
+    powder: Any = None        # the [powder] table's values (a dict) for a powder layer
+    packing: Any = None       # its powder.Packing
 
     def __getattr__(self, name):
         """An effect's table reads like a core one: scene.<table>.<key>."""
@@ -428,9 +439,11 @@ class Scene:
             return {f.name: (list(v) if isinstance(v := getattr(obj, f.name), tuple) else v) for f in fields(obj)}
         out = {"name": self.name, "description": self.description}
         for section in SCHEMA:
-            if section == "scan":
-                if self.scan is not None:
-                    out["scan"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.scan.items()}
+            if section in ("scan", "powder"):
+                values = getattr(self, section)
+                if values is not None:
+                    out[section] = {k: (list(v) if isinstance(v, tuple) else str(v) if isinstance(v, Path) else v)
+                                    for k, v in values.items()}
             elif section == "laser" and len(self.lasers) > 1:
                 out["laser"] = [table(las) for las in self.lasers]
             elif section:
@@ -541,6 +554,9 @@ METHOD_DEFAULTS = {
     "paper": {"cuboid": (2.5, "none", "standard"), "hemisphere": (2.5, "none", "standard")},
     "accurate": {"cuboid": (1.5, "mirror", "fourth_order"), "hemisphere": (1.5, "corrected", "standard")},
 }
+# the powder layer is curved everywhere, like the hemisphere: the same choices
+for _method in METHOD_DEFAULTS.values():
+    _method["powder_layer"] = _method["hemisphere"]
 
 
 def resolve_method(sph: dict, shape: str) -> dict:
@@ -630,6 +646,17 @@ def _beam_path(las: Laser, raster: dict | None, prefix: str, material: Material,
     return ScanPath.linear_pass(las.x0, las.y0, _linear_velocity(las, material), end_time, las.power)
 
 
+def _packing(values: dict, geometry: dict, source: str):
+    """The powder layer's spheres: generated, read from powder.file (relative to the scene file,
+    else to the working directory) or the seven-sphere cluster."""
+    values = dict(values)
+    if values.get("packing") == "file":
+        if not values.get("file"):
+            raise SceneError("powder.file: required with powder.packing = \"file\"")
+        values["file"] = _resolve_file(values["file"], source, "powder.file")
+    return make_packing(values, geometry["size"])
+
+
 def _resolve_times(run: dict, material: Material, w0: float, paths_end: float | None) -> dict:
     """end_tau and output_every_tau as numbers, from the seconds keys, the path's end or the
     defaults (see SCHEMA["run"])."""
@@ -662,6 +689,11 @@ def scene_from_dict(doc: dict, source: str = "") -> Scene:
             given[""][key] = value
 
     converted = {s: _convert_table(s, given[s], s) for s in SCHEMA if s not in ("laser", "scan")}
+    packing = None
+    if converted["geometry"]["shape"] == "powder_layer":
+        packing = _packing(converted["powder"], converted["geometry"], source)
+    elif given["powder"]:
+        raise SceneError("[powder]: only for geometry.shape = \"powder_layer\"")
     beams = _beam_tables(doc)
     several = len(beams) > 1
     lasers, rasters = [], []
@@ -689,7 +721,8 @@ def scene_from_dict(doc: dict, source: str = "") -> Scene:
     tables = {t: EXTENSION_TYPES[t](**converted[t]) for t in EXTENSION_TYPES}
     scene = Scene(name=converted[""]["name"], description=converted[""]["description"],
                   source=source, tables=tables, material=material, laser=lasers[0], lasers=tuple(lasers),
-                  paths=paths, scan=rasters[0] if not several else None, **sections)
+                  paths=paths, scan=rasters[0] if not several else None,
+                  powder=converted["powder"] if packing is not None else None, packing=packing, **sections)
     _check_consistency(scene)
     return scene
 
@@ -728,6 +761,16 @@ def _check_consistency(scene: Scene) -> None:
             raise SceneError(f"{key}.depth: every beam must use the same entry depth ({scene.laser.depth!r})")
         if several and las.direction != scene.laser.direction:
             raise SceneError(f"{key}.direction: every beam must share the first beam's direction")
+    if g.shape == "powder_layer" and scene.has_laser:
+        las = scene.laser
+        if las.depth in ("plane",):
+            raise SceneError("laser.depth: \"plane\" needs a flat top; a powder layer uses \"column\" (or \"auto\")")
+        if las.depth in ("auto", "column") and not (las.direction[0] == 0 and las.direction[1] == 0
+                                                      and las.direction[2] < 0):
+            raise SceneError("laser.direction: the powder layer's beam columns are vertical: a beam along -z, "
+                             "or laser.depth = \"detect\"")
+    if g.shape != "powder_layer" and scene.laser.depth == "column":
+        raise SceneError("laser.depth: \"column\" is the powder layer's (geometry.shape = \"powder_layer\")")
     if "zmax" in scene.boundary.dirichlet and scene.has_laser:
         raise SceneError("boundary.dirichlet: the laser enters through zmax, which cannot be a wall")
 

@@ -47,7 +47,7 @@ def observers_for(sim, out_dir, write_fields, keep, say) -> list:
     if sim.comm.rank != 0:
         return per_step
     t_floor = min(0.0, sim.wall_temperature)
-    obs = [Notices(spot_leaves_body(scene), say), MaximumPrinciple(t_floor, sim.ts_type, sim.dt, say)]
+    obs = [Notices(spot_leaves_body(scene) + list(sim.particles.warnings), say), MaximumPrinciple(t_floor, sim.ts_type, sim.dt, say)]
     if scene.has_laser:
         probes = Probes(scene, sim.views.cell, sim.views.depth, sim.particles.dx)
         obs += [BeamCentre(probes), ProbeFile(probes, sim.views.x),

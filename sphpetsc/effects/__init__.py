@@ -7,6 +7,7 @@ from . import heat_conduction  # noqa: F401
 from . import walls  # noqa: F401
 from . import plane_depth  # noqa: F401
 from . import detected_depth  # noqa: F401
+from . import column_depth  # noqa: F401
 from . import laser_source  # noqa: F401
 from . import surface_loss  # noqa: F401
 from .base import REGISTERED, BuildContext, Effect

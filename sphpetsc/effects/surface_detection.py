@@ -24,7 +24,7 @@ class SurfaceSet:
 def detects_depth(scene) -> bool:
     """The beam-entry depth comes from the detected surface (not from a declared flat top)."""
     return scene.has_laser and (scene.laser.depth == "detect" or
-                                (scene.laser.depth == "auto" and scene.geometry.shape != "cuboid"))
+                                (scene.laser.depth == "auto" and scene.geometry.shape == "hemisphere"))
 
 
 class SurfaceDetection(Effect):
