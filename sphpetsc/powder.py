@@ -95,6 +95,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .errors import SceneError
 
@@ -209,7 +210,6 @@ class Packing:
     def inside(self, points) -> np.ndarray:
         """Whether each point (m, 3) lies in the body: the substrate cuboid or a solid sphere,
         within the footprint's column |x| <= Lx/2, |y| <= Ly/2 (boundaries included)."""
-        from scipy.spatial import cKDTree
 
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         lx, ly, lz, z_top = self.substrate
@@ -262,7 +262,6 @@ def _sphere_volume(radii) -> float:
 def touching_pairs(packing: Packing) -> list:
     """[(i, j), ...] (i < j, sorted) of the sphere pairs whose solid spheres overlap or touch:
     |ci - cj| <= (Ri + Rj)(1 + 1e-9), R the solid radii."""
-    from scipy.spatial import cKDTree
 
     n = len(packing)
     if n < 2:
