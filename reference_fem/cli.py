@@ -10,7 +10,9 @@ convergence (least-squares slope of log error against log nominal element size, 
 shrinks by 2**(-1/2) per level, plus the order between successive levels); the other keys then
 describe the finest level.  Negative levels need the ``=`` form: ``--refine-study=-2,-1``.
 
-Every bad option, scene key or unsupported scene is one line on stderr and exit code 2.
+The scene's beams may follow scan paths and there may be several ([[laser]]); "beam_centre_T" is
+T at the first beam's spot centre (on its path) at each output time.  Every bad option, scene key
+or unsupported scene (a beam not along -z) is one line on stderr and exit code 2.
 The summary is written by :func:`sphpetsc.output.write_json` (a temporary name renamed when
 complete, so a reader never sees a half-written summary; non-finite numbers become null).
 """
@@ -85,8 +87,8 @@ def build_parser():
 def run_one(scene, *, order, level, dt, solver="auto"):
     """Solve and evaluate; returns the summary dict (without case/method)."""
     times = np.array([scene.time_of_tau(tau) for tau in scene.output_taus])
-    xc, yc = scene.path.centre(times)
-    centre = np.vstack([xc, yc, entry_height(scene, xc, yc)])     # beam centre at every output time
+    xc, yc = scene.path.centre(times)          # the first beam's centre on its path at every output time
+    centre = np.vstack([xc, yc, entry_height(scene, xc, yc)])
     use_analytic = analytic_applies(scene)
     pts = [centre] + ([errors.all_surface_points(scene, times)] if use_analytic else [])
     result = solve(scene, order=order, level=level, dt=dt, probe_points=np.hstack(pts),
@@ -140,11 +142,8 @@ def _validate(args, scene):
     levels = args.refine_study or [args.level]
     if min(levels) < -6 or max(levels) > 6:
         raise UsageError(f"mesh levels must lie in [-6, 6], got {args.refine_study or args.level}")
-    if scene.laser.enabled and not beam_along_minus_z(scene):
-        raise UsageError("laser.direction: reference_fem supports a beam along -z only")
-    if scene.laser.enabled and (scene.scan_path or len(scene.lasers) > 1):
-        raise UsageError("laser.path: reference_fem follows one beam's straight pass (laser.x0, y0, velocity); "
-                         "scan paths and several beams are not supported yet")
+    if not beam_along_minus_z(scene):
+        raise UsageError("laser.direction: reference_fem supports beams along -z only")
     if args.solver == "petsc" and not linsolve.have_petsc():
         raise UsageError("--solver petsc needs petsc4py, which is not installed (or its MPI is broken)")
 

@@ -11,7 +11,8 @@ Why the element sizes are what they are (all lengths in units of the spot radius
   spot radius w0, and eq. 10 measures relative errors on the top surface within 3 w0 of the
   spot, where the temperature is small at the edge; so a plateau of size ``h_spot`` (w0/4 by
   default) covers the top layer (depth < 1 w0, or 2/alpha if that is deeper) out to a lateral
-  distance of 3.2 w0 from the spot's track;
+  distance of 3.2 w0 from the spot's lit track (every beam's, along its scan path: the minimum
+  over the path's lit segments of the distance to each);
 * outside the plateau the size grows linearly with the distance from it (``grading`` 0.6 per
   unit distance) up to ``h_max`` = 1.5 w0: the far field only carries heat away.  Measured on the
   static cuboid (P2, tau = 1, plateau 3.5 w0): grading 0.35 -> 1.0 moves the eq. 10 error only
@@ -70,28 +71,99 @@ class FemMesh:
     info: dict = field(default_factory=dict)
 
 
-def _size_expression(scene, params: MeshParams, factor: float) -> str:
-    """gmsh MathEval size field (micrometres) for the scene's spot track and top surface.
+def _track_segments(scene):
+    """Per enabled beam lit during the run: (laser, [(a, b), ...]) its lit track's segments up to
+    the run's end, (x, y) in micrometres, each once, a straight track split into several
+    contiguous segments (path files do that) joined into one.  When no beam is lit in the run (or the
+    scene has no laser): the first beam's whole path, lit or not, so the mesh is still refined
+    where the spot sits (the straight pass: its segment, as it always was)."""
+    tracks = [(las, path.lit_points(scene.end_time)) for las, path in zip(scene.lasers, scene.paths)
+              if las.enabled]
+    tracks = [(las, pts) for las, pts in tracks if pts.size]
+    if not tracks:
+        path = scene.paths[0]
+        tracks = [(scene.laser, np.array([(s.x0[:2], s.x1[:2]) for s in path.segments],
+                                         dtype=float).reshape(-1, 2))]
+    out = []
+    for las, pts in tracks:
+        pts = pts / UNIT
+        merged = []
+        for a, b in zip(pts[0::2], pts[1::2]):
+            if merged and _continues(merged[-1], a, b):
+                merged[-1] = (merged[-1][0], b)
+            else:
+                merged.append((a, b))
+        segs, seen = [], set()
+        for a, b in merged:
+            seg = (tuple(float(v) for v in a), tuple(float(v) for v in b))
+            if seg not in seen and (seg[1], seg[0]) not in seen:
+                seen.add(seg)
+                segs.append(seg)
+        out.append((las, segs))
+    return out
 
-    Every number is wrapped in parentheses: gmsh's parser rejects "x - -50" and aborts the
-    process (a C++ exception) instead of raising."""
-    las = scene.laser
-    w0 = las.w0 / UNIT
+
+def _continues(prev, a, b) -> bool:
+    """Whether the segment a-b starts where ``prev`` ends and runs on in its direction (a track
+    a path file splits into several rows): then the two are one segment of the polyline."""
+    p0, p1 = prev
+    u, v = p1 - p0, b - a
+    scale = max(float(np.abs(np.concatenate([p0, p1, b])).max()), 1e-300)
+    if np.abs(a - p1).max() > 1e-12 * scale or not (u @ u > 0 and v @ v > 0):
+        return False
+    return abs(u[0] * v[1] - u[1] * v[0]) <= 1e-12 * math.sqrt(u @ u) * math.sqrt(v @ v) and u @ v > 0
+
+
+def _segment_distance(a, b, n) -> str:
+    """MathEval: lateral distance (micrometres) from (x, y) to the segment a-b.  A segment along x
+    (or a point) in the form the straight pass has always used; any other by the projection onto
+    it, clamped to its ends."""
+    (ax, ay), (bx, by) = a, b
+    if ay == by:
+        lo, hi = min(ax, bx), max(ax, bx)
+        return f"Sqrt(Max(0, Max({n(lo)} - x, x - {n(hi)}))^2 + (y - {n(ay)})^2)"
+    ex, ey = bx - ax, by - ay
+    l2 = ex * ex + ey * ey
+    s = f"Max(0, Min(1, (x - {n(ax)}) * {n(ex / l2)} + (y - {n(ay)}) * {n(ey / l2)}))"
+    return f"Sqrt((x - {n(ax)} - {s} * {n(ex)})^2 + (y - {n(ay)} - {s} * {n(ey)})^2)"
+
+
+def _min_of(terms) -> str:
+    """MathEval Min of any number of expressions (Min takes two: a balanced tree of them)."""
+    terms = list(terms)
+    while len(terms) > 1:
+        terms = [f"Min({terms[i]}, {terms[i + 1]})" if i + 1 < len(terms) else terms[i]
+                 for i in range(0, len(terms), 2)]
+    return terms[0]
+
+
+def _size_expression(scene, params: MeshParams, factor: float) -> str:
+    """gmsh MathEval size field (micrometres) for the beams' lit tracks and the top surface.
+
+    Each beam's field is the plateau size (in its own w0) out to ``plateau_radius`` w0 from its
+    lit track polyline (the minimum over the lit segments of the distance to each) and down to
+    the plateau depth, growing by ``grading`` beyond, capped at ``h_max``; the size is the
+    smallest of the beams' fields.  The expression grows with the number of lit segments (about
+    200 characters each; gmsh evaluates it at every meshing point, so a path of thousands of
+    distinct lit segments meshes slowly, but correctly).  Every number is wrapped in parentheses:
+    gmsh's parser rejects "x - -50" and aborts the process (a C++ exception) instead of raising."""
     n = lambda v: f"({float(v):.12g})"                   # noqa: E731
-    x0, x1, y0, _ = (v / UNIT for v in scene.path.bbox(scene.end_time))   # the spot track along x at y0
-    h0 = params.h_spot * w0 * factor
-    hmax = params.h_max * w0 * factor
-    rho1 = params.plateau_radius * w0
-    d1 = max(params.plateau_depth * w0, 2.0 / las.alpha / UNIT)
-    # lateral distance to the segment of the track [x0, x1] at y = y0
-    rho = f"Sqrt(Max(0, Max({n(x0)} - x, x - {n(x1)}))^2 + (y - {n(y0)})^2)"
     if scene.geometry.shape == "hemisphere":
         r = scene.geometry.radius / UNIT
         depth = f"Max(0, {n(r)} - Sqrt(x^2 + y^2 + (z + {n(r)})^2))"
     else:
         depth = "Max(0, -z)"
-    dist = f"Sqrt(Max(0, {rho} - {n(rho1)})^2 + Max(0, {depth} - {n(d1)})^2)"
-    return f"Min({n(hmax)}, {n(h0)} + {n(params.grading)} * {dist})"
+    fields = []
+    for las, segs in _track_segments(scene):
+        w0 = las.w0 / UNIT
+        h0 = params.h_spot * w0 * factor
+        hmax = params.h_max * w0 * factor
+        rho1 = params.plateau_radius * w0
+        d1 = max(params.plateau_depth * w0, 2.0 / las.alpha / UNIT)
+        rho = _min_of(_segment_distance(a, b, n) for a, b in segs)
+        dist = f"Sqrt(Max(0, {rho} - {n(rho1)})^2 + Max(0, {depth} - {n(d1)})^2)"
+        fields.append(f"Min({n(hmax)}, {n(h0)} + {n(params.grading)} * {dist})")
+    return _min_of(fields)
 
 
 def _build_geometry(scene):

@@ -7,10 +7,20 @@ Discretisation and why:
   points of a separate high-order rule (order 6, 15 positive weights; 7 for P2) with the exact
   geometric depth (:mod:`reference_fem.source`), because exp(-alpha d) varies by e^0.5 across the
   finest elements and a nodal interpolation of Q would mis-count the deposited energy.
-* Only the quadrature points where Q can exceed 1e-18 of its peak during the run (lateral
-  distance to the spot's track, depth) are kept, so re-evaluating the load for a moving spot is
-  cheap.  A moving spot's load over a step is its average over the step (2-point Gauss in time),
-  which is what the step's energy balance needs.
+* Only the elements with a quadrature point where Q can exceed 1e-18 of its peak during the run
+  (lateral distance to any beam's lit track, ``ScanPath.distance_to_track``, and depth) are
+  kept, and a spot at one time is evaluated only on the kept elements within its lateral reach
+  sqrt(41) w_max (the same bound, about 6.4 w0), so re-evaluating the load for a moving spot is
+  cheap.
+* Every beam follows its own scan path (:mod:`sphpetsc.path`; the straight pass is one segment).
+  The load of a step [ta, tb] is the source averaged over the step, which is what the step's
+  energy balance needs, exact in the power's piecewise-constant time dependence: the step is
+  split at the segment ends inside it (turns, laser-off jumps, dwells, power changes), unlit
+  pieces are dropped, a lit piece whose spot does not move is one evaluation (cached: a static
+  spot's load is built once), a moving one 2-point Gauss panels over each of which the spot
+  travels at most 0.4 w0 (nodes at most ~w0/4 apart; one panel, the former rule, whenever the
+  spot moves less than that in a step).  A step with every beam off has zero load and costs no
+  source work.
 * Time: Crank-Nicolson, started with two backward-Euler half steps (Rannacher) that damp the
   start-up oscillation of CN after the source switches on.  A half BE step and a CN step share
   the matrix M + dt/2 K, so one factorisation (scipy splu) or one set-up of PETSc CG of its
@@ -75,41 +85,92 @@ class SourceOperator:
 
     A Lagrange basis function takes the same values at the reference quadrature points in every
     element (phi = phi_ref o F^-1, affine or curved), so f = scatter((Q dx) @ Phi_ref^T): no
-    per-element basis tables are stored."""
+    per-element basis tables are stored.  ``beams``: (laser, path) of the beams lit during the
+    run; ``beam_elements[b]``: the active elements (indices into ``elements``) beam b can reach."""
 
     def __init__(self, scene, mesh, element, intorder):
         self.scene = scene
         qb = Basis(mesh, element, intorder=intorder)
         x = np.asarray(qb.global_coordinates())               # (3, nel, nq)
         dx = qb.dx                                            # (nel, nq)
-        las = scene.laser
-        keep = np.zeros(mesh.t.shape[1], dtype=bool)
-        if las.enabled:
-            # upper bound of Q over the run at each quadrature point, relative to the peak
-            xc0, xc1, yc0, _ = scene.path.bbox(scene.end_time)
-            lat2 = np.maximum(0.0, np.maximum(xc0 - x[0], x[0] - xc1)) ** 2 + (x[1] - yc0) ** 2
+        t_end = scene.end_time
+        self.beams = [(las, path) for las, path in src.beams(scene) if path.lit(0.0, t_end)]
+        reach = []
+        if self.beams:
             d = src.depth(scene, x[0], x[1], x[2])
-            w = src.beam_radius(scene, d)
-            keep = (las.alpha * d + lat2 / (w * w) + 2.0 * np.log(w / las.w0) < 41.0).any(axis=1)
+            xy = np.stack([x[0].ravel(), x[1].ravel()], axis=1)
+            for las, path in self.beams:
+                # lower bound of alpha d + r^2 / w^2 over the run at each quadrature point (r: the
+                # lateral distance to the beam's lit track): Q can exceed 1e-18 of its peak where < 41
+                lat = path.distance_to_track(xy, t_end).reshape(d.shape)
+                w = src.beam_radius(scene, d, las)
+                reach.append((las.alpha * d + (lat / w) ** 2 + 2.0 * np.log(w / las.w0) < 41.0).any(axis=1))
+        keep = np.logical_or.reduce(reach) if reach else np.zeros(mesh.t.shape[1], dtype=bool)
         self.elements = np.nonzero(keep)[0]
         self.x = x[:, self.elements]
         self.dx = dx[self.elements]
+        self.depth = src.depth(scene, *self.x) if self.elements.size else np.zeros(self.dx.shape)
         self.phi = np.array([element.lbasis(qb.quadrature[0], i)[0] for i in range(qb.Nbfun)])
         self.dofs = qb.element_dofs[:, self.elements]
         self.N = qb.N
+        # per beam: its elements, their lateral centroids and half-widths, and its lateral reach
+        # sqrt(41) w_max (no point farther than that from the spot centre passes the test above)
+        centroid = self.x[:2].mean(axis=2)                                  # (2, nel_active)
+        half = np.hypot(*(self.x[:2] - centroid[:, :, None])).max(axis=1)  # (nel_active,)
+        self.beam_elements, self._near = [], []
+        for (las, _), r in zip(self.beams, reach):
+            sel = np.nonzero(r[self.elements])[0]
+            w_max = float(src.beam_radius(scene, self.depth[sel], las).max(initial=las.w0))
+            self.beam_elements.append(sel)
+            self._near.append((centroid[0, sel], centroid[1, sel], half[sel] + np.sqrt(41.0) * w_max))
+
+    def near(self, b, xc, yc) -> np.ndarray:
+        """The active elements (indices into ``elements``) where beam b centred at (xc, yc) can
+        exceed 1e-18 of its peak."""
+        cx, cy, reach = self._near[b]
+        return self.beam_elements[b][np.hypot(cx - xc, cy - yc) < reach]
+
+    def add_beam(self, qdx, b, xc, yc, weight, touched=None) -> None:
+        """qdx += weight * (Q dx) of beam b per watt, centred at (xc, yc), on the elements it
+        reaches (marked in ``touched`` if given)."""
+        las, _ = self.beams[b]
+        sel = self.near(b, xc, yc)
+        x = self.x[:, sel]
+        q = src.unit_density(self.scene, las, x[0], x[1], x[2], xc, yc, self.depth[sel])
+        qdx[sel] += weight * q * self.dx[sel]
+        if touched is not None:
+            touched[sel] = True
+
+    def scatter(self, qdx, touched=None) -> np.ndarray:
+        """The load vector of (Q dx) at the active quadrature points (only the ``touched``
+        elements' if given: the others hold zeros)."""
+        if touched is None:
+            local, dofs = qdx @ self.phi.T, self.dofs                 # (nel_active, Nbfun)
+        else:
+            rows = np.nonzero(touched)[0]
+            local, dofs = qdx[rows] @ self.phi.T, self.dofs[:, rows]
+        return np.bincount(dofs.T.ravel(), weights=local.ravel(), minlength=self.N)
+
+    def _qdx(self, t):
+        qdx = np.zeros(self.dx.shape)
+        for b, (_, path) in enumerate(self.beams):
+            power = float(path.power(t))
+            if power > 0:
+                xc, yc = path.centre(t)
+                self.add_beam(qdx, b, float(xc), float(yc), power)
+        return qdx
 
     def total(self, t) -> float:
-        """int Q dV as the quadrature sees it [W]."""
+        """int Q dV as the quadrature sees it [W] at time t."""
         if self.elements.size == 0:
             return 0.0
-        return float((src.source_density(self.scene, *self.x, t) * self.dx).sum())
+        return float(self._qdx(t).sum())
 
     def load(self, t) -> np.ndarray:
+        """The load vector at time t."""
         if self.elements.size == 0:
             return np.zeros(self.N)
-        qdx = src.source_density(self.scene, *self.x, t) * self.dx   # (nel_active, nq)
-        local = qdx @ self.phi.T                                      # (nel_active, Nbfun)
-        return np.bincount(self.dofs.T.ravel(), weights=local.ravel(), minlength=self.N)
+        return self.scatter(self._qdx(t))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -215,17 +276,74 @@ class StepSystems:
             entry[1].close()
 
 
+LOAD_PANEL_W0 = 0.4          # the spot travels at most this many w0 per 2-node Gauss panel of a step
+_GL2 = np.polynomial.legendre.leggauss(2)
+_STATIC_CACHE = 32           # static spots whose load vector is kept
+
+
+def load_nodes(path, w0, ta, tb):
+    """(times, weights, static) averaging a beam's source over the step [ta, tb]:
+    sum_k w_k f(centre(t_k)) = 1/(tb - ta) int P(t) f(centre(t)) dt, split at the segment ends
+    inside the step, unlit pieces dropped, one node (static) where the spot does not move, else
+    2-point Gauss on panels over which it travels at most LOAD_PANEL_W0 w0.  The weights [W] sum
+    to the step's mean power to round-off."""
+    out = []
+    h = tb - ta
+    xg, wg = _GL2
+    for a, b, seg in path.pieces(ta, tb):
+        if seg.power <= 0:
+            continue
+        if not seg.moves:
+            out.append((np.array([0.5 * (a + b)]), np.array([seg.power * (b - a) / h]), True))
+            continue
+        n = max(1, int(np.ceil(seg.speed * (b - a) / (LOAD_PANEL_W0 * w0) * (1 - 1e-12))))
+        edges = np.linspace(a, b, n + 1)
+        mid, half = 0.5 * (edges[1:] + edges[:-1]), 0.5 * np.diff(edges)
+        out.append(((mid[:, None] + half[:, None] * xg).ravel(),
+                    (seg.power / h * half[:, None] * wg).ravel(), False))
+    return out
+
+
 def _mean_load(scene, source: SourceOperator):
-    """f(ta, tb): the load averaged over [ta, tb], which is what a step's energy balance needs:
-    built once for a static spot, 2-point Gauss in time for a moving one."""
-    if not scene.path.moving:
-        f_static = source.load(0.0)
-        return lambda ta, tb: f_static
-    gx = 0.5 / np.sqrt(3.0)
+    """f(ta, tb): the load averaged over [ta, tb], which is what a step's energy balance needs,
+    exact in the power's piecewise-constant time dependence (:func:`load_nodes` per beam; a
+    static spot's load vector is built once and cached; zero, with no source work, when every
+    beam is off throughout the step)."""
+    zero = np.zeros(source.N)
+    zero.flags.writeable = False
+    if source.elements.size == 0:
+        return lambda ta, tb: zero
+    cache = {}
+
+    def static_load(b, xc, yc):
+        key = (b, xc, yc)
+        if key not in cache:
+            qdx, touched = np.zeros(source.dx.shape), np.zeros(source.dx.shape[0], dtype=bool)
+            source.add_beam(qdx, b, xc, yc, 1.0, touched)
+            if len(cache) >= _STATIC_CACHE:
+                cache.pop(next(iter(cache)))
+            cache[key] = source.scatter(qdx, touched)
+        return cache[key]
 
     def mean_load(ta, tb):
-        tm, hh = 0.5 * (ta + tb), tb - ta
-        return 0.5 * (source.load(tm - gx * hh) + source.load(tm + gx * hh))
+        if not tb > ta:
+            return source.load(ta)
+        f, qdx, touched = None, None, None
+        for b, (las, path) in enumerate(source.beams):
+            for times, weights, static in load_nodes(path, las.w0, ta, tb):
+                xs, ys = path.centre(times)
+                if static:
+                    part = weights[0] * static_load(b, float(xs[0]), float(ys[0]))
+                    f = part if f is None else f + part
+                    continue
+                if qdx is None:
+                    qdx, touched = np.zeros(source.dx.shape), np.zeros(source.dx.shape[0], dtype=bool)
+                for t_w, xc, yc in zip(weights, xs, ys):
+                    source.add_beam(qdx, b, float(xc), float(yc), float(t_w), touched)
+        if qdx is not None:
+            moving = source.scatter(qdx, touched)
+            f = moving if f is None else f + moving
+        return zero if f is None else f
     return mean_load
 
 
@@ -331,11 +449,8 @@ def _requested_dt(scene, order, dt) -> float:
     """Check what solve() is asked for; the requested step [s]."""
     if order not in _ELEMENTS:
         raise ValueError(f"element order must be 1 or 2, got {order!r}")
-    if scene.laser.enabled and not src.beam_along_minus_z(scene):
-        raise ValueError("reference_fem supports a beam along -z only (laser.direction)")
-    if scene.laser.enabled and (scene.scan_path or len(scene.lasers) > 1):
-        raise ValueError("reference_fem follows one beam's straight pass; scan paths and several beams "
-                         "are not supported yet")
+    if not src.beam_along_minus_z(scene):
+        raise ValueError("reference_fem supports beams along -z only (laser.direction)")
     dt_req = float(dt) if dt is not None else scene.time_of_tau(DEFAULT_DT_TAU)
     if not dt_req > 0:
         raise ValueError(f"dt must be > 0, got {dt!r}")

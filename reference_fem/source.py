@@ -2,14 +2,17 @@
 
 The FE load vector integrates Q at quadrature points with the *exact* geometric depth: d = -z
 under a flat top, d = z_s(x, y) - z with z_s = -R + sqrt(R^2 - x^2 - y^2) under the hemisphere's
-footprint (and d = -R - z under the base's top annulus).  The beam travels along -z, so no part of
-either body shadows another.  The spot centre at time t is ``scene.path.centre(t)``
-(:mod:`sphpetsc.path`), the one definition the SPH solver uses too.
+footprint (and d = -R - z under the base's top annulus).  The beams travel along -z, so no part of
+either body shadows another.  Every beam (``scene.lasers``, each with its own w0, alpha, eta and
+radius law) follows its own path (``scene.paths``, :mod:`sphpetsc.path`, the one definition the
+SPH solver uses too): its centre at time t is ``path.centre(t)`` and the power it carries
+``path.power(t)`` (0 while the laser is off; eta of it is absorbed).  The problem is linear, so Q
+and the absorbed power are sums over the beams.
 
 The absorbed power is computed independently of the mesh and of its quadrature, so comparing
 the two measures the FE source quadrature (and, for the hemisphere, the faceting of the sphere):
 
-    P_abs(t) = eta P int_0^dmax alpha exp(-alpha d) G(d, t) dd,
+    P_abs(t) = sum over beams of eta P(t) int_0^dmax alpha exp(-alpha d) G(d, t) dd,
     G(d, t)  = int over the columns longer than d of exp(-r^2/w(d)^2) / (pi w(d)^2) dx dy.
 
 Every column of the cuboid has length Lz, so G is a product of erf differences over the top face.
@@ -18,21 +21,39 @@ inside sqrt(R^2 - rho^2) + Lz, so for d < Lz G is again the erf product over the
 d > Lz it is the Gaussian's mass on the disk rho < sqrt(R^2 - (d - Lz)^2), done by Gauss-Legendre
 in the radius and the trapezoidal rule in the angle (periodic: spectrally accurate).  The depth
 integral uses u = 1 - exp(-alpha d), on which the integrand is smooth.
+
+The absorbed energy over [0, t_end] is integrated piece by piece between the path's segment ends
+(``path.pieces``: turns, laser-off jumps, dwells and power changes are where P_abs(t) is not
+smooth): a piece whose spot does not move is its duration times P_abs once; a moving one gets
+8-node Gauss-Legendre panels over each of which the spot travels at most w0/2 (P_abs is smooth
+and varies on the scale of w0 along the track), so the energy is exact to round-off wherever the
+spot is far from the body's edges, and to the panels' spectral accuracy where it is not.  Only
+the path's data is shared with the SPH solver, not its quadrature.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from scipy.special import erf
 
 _GL_DEPTH = np.polynomial.legendre.leggauss(64)
 _GL_RADIUS = np.polynomial.legendre.leggauss(96)
+_GL_TIME = np.polynomial.legendre.leggauss(8)
 _N_ANGLE = 128
+ENERGY_PANEL_W0 = 0.5        # the spot moves at most this many w0 per time panel of absorbed_energy
 
 
-def beam_radius(scene, depth):
-    """1/e radius w at a depth below the entry surface (constant or Gaussian caustic)."""
-    las = scene.laser
+def beams(scene):
+    """(laser, path) of every enabled beam."""
+    return [(las, path) for las, path in zip(scene.lasers, scene.paths) if las.enabled]
+
+
+def beam_radius(scene, depth, las=None):
+    """1/e radius w at a depth below the entry surface (constant or Gaussian caustic) of the beam
+    ``las`` (default the first)."""
+    las = scene.laser if las is None else las
     depth = np.asarray(depth, dtype=float)
     if las.radius != "caustic":
         return np.full_like(depth, las.w0)
@@ -40,9 +61,13 @@ def beam_radius(scene, depth):
 
 
 def beam_along_minus_z(scene) -> bool:
-    """The only beam direction the FE source (and its exact depth) is written for."""
-    direction = np.asarray(scene.laser.direction, dtype=float)
-    return bool(np.allclose(direction / np.linalg.norm(direction), (0.0, 0.0, -1.0)))
+    """The only beam direction the FE source (and its exact depth) is written for: every enabled
+    beam along -z."""
+    for las, _ in beams(scene):
+        direction = np.asarray(las.direction, dtype=float)
+        if not np.allclose(direction / np.linalg.norm(direction), (0.0, 0.0, -1.0)):
+            return False
+    return True
 
 
 def entry_height(scene, x, y):
@@ -61,16 +86,27 @@ def depth(scene, x, y, z):
     return np.maximum(entry_height(scene, x, y) - np.asarray(z, dtype=float), 0.0)
 
 
-def source_density(scene, x, y, z, t):
-    """Q [W/m^3] at points (x, y, z) and time t (arrays broadcast)."""
-    las = scene.laser
-    if not las.enabled:
-        return np.zeros(np.broadcast(x, y, z).shape)
-    d = depth(scene, x, y, z)
-    w = beam_radius(scene, d)
-    xc, yc = scene.path.centre(t)
+def unit_density(scene, las, x, y, z, xc, yc, d=None):
+    """Q [W/m^3] per watt the beam ``las`` carries, centred at (xc, yc): eta included.  ``d`` is
+    the depth of the points if already known."""
+    d = depth(scene, x, y, z) if d is None else d
+    w = beam_radius(scene, d, las)
     r2 = (x - xc) ** 2 + (y - yc) ** 2
-    return las.eta * las.alpha * las.power / (np.pi * w * w) * np.exp(-las.alpha * d - r2 / (w * w))
+    return las.eta * las.alpha / (np.pi * w * w) * np.exp(-las.alpha * d - r2 / (w * w))
+
+
+def source_density(scene, x, y, z, t):
+    """Q [W/m^3] at points (x, y, z) and time t (arrays broadcast), summed over the beams."""
+    out = np.zeros(np.broadcast(x, y, z).shape)
+    d = None
+    for las, path in beams(scene):
+        power = float(path.power(t))
+        if power <= 0:
+            continue
+        d = depth(scene, x, y, z) if d is None else d
+        xc, yc = path.centre(t)
+        out = out + power * unit_density(scene, las, x, y, z, xc, yc, d)
+    return out
 
 
 def _rect_fraction(scene, w, xc, yc):
@@ -96,50 +132,82 @@ def _disk_fraction(radius, w, xc, yc):
     return (dens.mean(axis=2) * 2.0 * np.pi * rho * wrho).sum(axis=1)
 
 
-def _depth_integral(scene, d_lo, d_hi, fraction):
+def _depth_integral(alpha, d_lo, d_hi, fraction):
     """int_{d_lo}^{d_hi} alpha exp(-alpha d) fraction(d) dd by Gauss-Legendre in u = 1 - e^{-alpha d}."""
-    a = scene.laser.alpha
-    u_lo, u_hi = -np.expm1(-a * d_lo), -np.expm1(-a * d_hi)
+    u_lo, u_hi = -np.expm1(-alpha * d_lo), -np.expm1(-alpha * d_hi)
     xg, wg = _GL_DEPTH
     u = u_lo + 0.5 * (u_hi - u_lo) * (xg + 1.0)
-    d = -np.log1p(-u) / a
+    d = -np.log1p(-u) / alpha
     return 0.5 * (u_hi - u_lo) * float(np.dot(wg, fraction(d)))
 
 
-def absorbed_power(scene, t) -> float:
-    """Exact power [W] absorbed in the body at time t (independent of any mesh)."""
-    las = scene.laser
-    if not las.enabled:
-        return 0.0
-    xc, yc = scene.path.centre(t)
+def absorbed_fraction(scene, las, xc, yc) -> float:
+    """Share of the beam ``las`` centred at (xc, yc) that the body absorbs (before eta)."""
     lz = scene.body_size[2]
+    xc, yc = float(xc), float(yc)
     if las.radius != "caustic":
         # separable: lateral fraction times the Beer-Lambert fraction of each column
         total = float(_rect_fraction(scene, las.w0, xc, yc)) * -np.expm1(-las.alpha * lz)
         if scene.geometry.shape == "hemisphere":
+            r = scene.geometry.radius
             total += _depth_integral(
-                scene, lz, lz + scene.geometry.radius,
-                lambda d: _disk_fraction(np.sqrt(np.maximum(scene.geometry.radius ** 2 - (d - lz) ** 2, 0.0)),
+                las.alpha, lz, lz + r,
+                lambda d: _disk_fraction(np.sqrt(np.maximum(r ** 2 - (d - lz) ** 2, 0.0)),
                                          np.full_like(d, las.w0), xc, yc))
-        return las.eta * las.power * total
-    total = _depth_integral(scene, 0.0, lz, lambda d: _rect_fraction(scene, beam_radius(scene, d), xc, yc))
+        return total
+    total = _depth_integral(las.alpha, 0.0, lz,
+                            lambda d: _rect_fraction(scene, beam_radius(scene, d, las), xc, yc))
     if scene.geometry.shape == "hemisphere":
         r = scene.geometry.radius
         total += _depth_integral(
-            scene, lz, lz + r,
+            las.alpha, lz, lz + r,
             lambda d: _disk_fraction(np.sqrt(np.maximum(r * r - (d - lz) ** 2, 0.0)),
-                                     beam_radius(scene, d), xc, yc))
-    return las.eta * las.power * total
+                                     beam_radius(scene, d, las), xc, yc))
+    return total
 
 
-def absorbed_energy(scene, t_end: float, n_panels: int = 32) -> float:
-    """int_0^t_end P_abs dt [J]; a static spot needs one evaluation, a moving one Gauss-Legendre
-    (8 nodes on each of ``n_panels`` panels; P_abs is smooth in t)."""
-    if not scene.path.moving or not scene.laser.enabled:
-        return absorbed_power(scene, 0.0) * t_end
-    xg, wg = np.polynomial.legendre.leggauss(8)
-    edges = np.linspace(0.0, t_end, n_panels + 1)
-    half, mid = 0.5 * np.diff(edges), 0.5 * (edges[1:] + edges[:-1])
-    ts = (mid[:, None] + half[:, None] * xg).ravel()
-    ws = (half[:, None] * wg).ravel()
-    return float(sum(w * absorbed_power(scene, t) for t, w in zip(ts, ws)))
+def absorbed_power(scene, t) -> float:
+    """Exact power [W] absorbed in the body at time t from every beam (independent of any mesh)."""
+    total = 0.0
+    for las, path in beams(scene):
+        power = float(path.power(t))
+        if power > 0:
+            xc, yc = path.centre(t)
+            total += las.eta * power * absorbed_fraction(scene, las, xc, yc)
+    return total
+
+
+def energy_nodes(path, w0: float, t0: float, t1: float, panel_w0: float = ENERGY_PANEL_W0):
+    """Times and weights [J/W * W = J per unit fraction] for int_t0^t1 P(t) f(centre(t)) dt: per lit
+    piece between segment ends, one node at its middle if the spot does not move (exact), else
+    8-node Gauss-Legendre panels over each of which it travels at most ``panel_w0`` w0."""
+    times, weights = [], []
+    xg, wg = _GL_TIME
+    for ta, tb, seg in path.pieces(t0, t1):
+        if seg.power <= 0:
+            continue
+        if not seg.moves:
+            times.append(np.array([0.5 * (ta + tb)]))
+            weights.append(np.array([seg.power * (tb - ta)]))
+            continue
+        n = max(1, math.ceil(seg.speed * (tb - ta) / (panel_w0 * w0)))
+        edges = np.linspace(ta, tb, n + 1)
+        mid, half = 0.5 * (edges[1:] + edges[:-1]), 0.5 * np.diff(edges)
+        times.append((mid[:, None] + half[:, None] * xg).ravel())
+        weights.append((seg.power * half[:, None] * wg).ravel())
+    if not times:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate(times), np.concatenate(weights)
+
+
+def absorbed_energy(scene, t_end: float) -> float:
+    """int_0^t_end P_abs dt [J], summed over the beams and over the lit pieces of each path
+    (see the module docstring)."""
+    total = 0.0
+    for las, path in beams(scene):
+        times, weights = energy_nodes(path, las.w0, 0.0, float(t_end))
+        if times.size == 0:
+            continue
+        xs, ys = path.centre(times)
+        total += las.eta * sum(w * absorbed_fraction(scene, las, x, y) for w, x, y in zip(weights, xs, ys))
+    return float(total)
