@@ -100,9 +100,24 @@ def base_top(scene) -> float:
     if scene.geometry.shape == "cuboid":
         return 0.0
     if scene.geometry.shape == "powder_layer":
-        return -round(-scene.packing.substrate[3] / dx) * dx
+        anchor = lattice_anchor(scene)
+        return anchor - round((anchor - scene.packing.substrate[3]) / dx) * dx
     k0 = math.floor(scene.geometry.radius / dx - 0.5) + 1      # first layer centred below -R
     return -k0 * dx
+
+
+def lattice_anchor(scene) -> float:
+    """z of a cell face of the powder layer's lattice: the top of the solid on the vertical through
+    the first beam's start (as the hemisphere's lattice is aligned with its apex), so the surface the
+    beam meets first is a cell face and not up to a cell lower (the staircase); the substrate's
+    top, rounded to the nearest face of this lattice, when the beam starts over a gap."""
+    packing = scene.packing
+    x0, y0 = (float(v) for v in scene.path.centre(scene.path.t_start)) if scene.has_laser else (0.0, 0.0)
+    rho2 = (packing.centres[:, 0] - x0) ** 2 + (packing.centres[:, 1] - y0) ** 2
+    r = packing.solid_radii
+    hit = rho2 < r * r
+    tops = packing.centres[hit, 2] + np.sqrt(r[hit] ** 2 - rho2[hit])
+    return float(tops.max()) if tops.size else float(packing.substrate[3])
 
 
 def _cells_above_base(scene, z_top, height):

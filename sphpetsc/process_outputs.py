@@ -320,11 +320,12 @@ class ProbeHistory:
 
     Between samples T is taken linear in t: the time above the threshold and the crossing times are
     those of this interpolant (exact for a piecewise-linear history with kinks at the samples, else
-    O(dt^2)); the peak is the largest sample (low by at most max|T''| dt^2 / 8)."""
+    O(dt^2)); the peak is the largest sample (low by at most max|T''| dt^2 / 8).  ``threshold``
+    None: peaks only (time_above_s, the cooling rate and above_at_end are None)."""
 
     def __init__(self, points, threshold):
         self.points = np.asarray(points, dtype=float).reshape(-1, 3)
-        self.threshold = float(threshold)
+        self.threshold = None if threshold is None else float(threshold)
         self.t, self.T = [], []
 
     def add(self, t, values):
@@ -358,8 +359,12 @@ class ProbeHistory:
             if t.size:
                 Tk = T[:, k]
                 i = int(np.argmax(Tk))
-                row.update(peak_K=float(Tk[i]), t_peak_s=float(t[i]), above_at_end=bool(Tk[-1] > thr),
-                           time_above_s=_time_above(t, Tk, thr))
+                row.update(peak_K=float(Tk[i]), t_peak_s=float(t[i]))
+                if thr is None:
+                    row.update(time_above_s=None, above_at_end=None)
+                    out.append(row)
+                    continue
+                row.update(above_at_end=bool(Tk[-1] > thr), time_above_s=_time_above(t, Tk, thr))
                 row.update(_last_cooling(t, Tk, thr))
             out.append(row)
         return out

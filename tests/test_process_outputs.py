@@ -462,3 +462,13 @@ def test_interpolator_across_two_ranks_equals_one():
                           text=True, timeout=60, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.split() == ["ok", "2"]
+
+
+def test_history_without_a_threshold_reports_peaks_only():
+    from sphpetsc.process_outputs import ProbeHistory
+    h = ProbeHistory([[0.0, 0.0, 0.0]], None)
+    for t, v in ((0.0, 0.0), (1.0, 3.0), (2.0, 1.0)):
+        h.add(t, [v])
+    row, = h.summary()
+    assert row["peak_K"] == 3.0 and row["t_peak_s"] == 1.0
+    assert row["time_above_s"] is None and row["cooling_rate_K_per_s"] is None
