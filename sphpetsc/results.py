@@ -9,9 +9,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import absorption, output
+from . import absorption, absorption_spheres, output
 from .plots import make_plots
 from .simulation import gather_rows
+
+
+def powder_absorbed_energy(scene, t_end) -> float:
+    """Energy [J] the exact powder bed (the sphere union on the substrate) absorbs over [0, t_end],
+    ray by ray (absorption_spheres.py, which shares no code with the deposition)."""
+    lx, ly, lz, z_top = scene.packing.substrate
+    box = (-lx / 2, lx / 2, -ly / 2, ly / 2, z_top - lz, z_top)
+    beams = [(las, path) for las, path in zip(scene.lasers, scene.paths) if las.enabled]
+    return absorption_spheres.absorbed_power(scene.packing, box, beams, 0.0, t_end) * t_end
 
 
 def energy_summary(sim) -> dict:
@@ -26,6 +35,8 @@ def energy_summary(sim) -> dict:
     absorbed = None
     if scene.has_laser and absorption.exact_geometry(scene):
         absorbed = absorption.absorbed_energy(scene, st.t) if st.t > 0 else 0.0
+    elif scene.has_laser and scene.geometry.shape == "powder_layer" and scene.laser.radius == "constant":
+        absorbed = powder_absorbed_energy(scene, st.t) if st.t > 0 else 0.0
     return {"deposited_J": st.deposited_J, "absorbed_J": absorbed, "stored_J": stored,
             "boundary_J": st.boundary_J, "terms_J": dict(st.terms_J),
             "relative_imbalance": abs(put_in - stored - st.boundary_J) / scale if scale > 0 else 0.0,

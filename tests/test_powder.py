@@ -105,3 +105,19 @@ def test_generated_bed_sets_up_1e5_particles_within_a_minute():
     sim = set_up(s, ts_type="euler", comm=MPI.COMM_WORLD)
     elapsed = time.perf_counter() - t0
     assert sim.particles.n_solid >= 1e5 and elapsed < 60.0, (sim.particles.n_solid, elapsed)
+
+
+@pytest.mark.parametrize("case,per_side,alpha", [("powder-cluster", 28, 2e5), ("powder-cluster", 28, 1e4),
+                                                 ("powder-layer", 48, 1e4)])
+def test_deposited_within_one_percent_of_the_exact_union(tmp_path, case, per_side, alpha):
+    """The deposited energy against the exact sphere union's absorbed energy (absorption_spheres,
+    ray by ray, no code shared with the deposition): the difference is the lattice's staircase
+    (README: 0.52 / 0.09 % on the bed at 48 / 72 per side with alpha = 1e4); the solver's own audit
+    closes to round-off."""
+    out = tmp_path / "run"
+    run_cli([case, "--set", f"particles.per_side={per_side}", "--set", f"laser.alpha={alpha}",
+             "--set", "run.end_tau=0.05", "--out", out, "--no-fields", "--quiet"], check=0)
+    summary, _ = read_run(out)
+    e = summary["energy"]
+    assert abs(e["deposited_J"] / e["absorbed_J"] - 1) < 0.01
+    assert e["relative_imbalance"] < 1e-12
