@@ -1,66 +1,78 @@
-"""The power a powder bed (a substrate box with spheres on it) absorbs from beams along -z, from the
-geometry alone: an independent reference for the deposition on the lattice.
+"""The power a powder bed (a substrate box with spheres on it) absorbs from beams along -z, ray by
+ray on the exact geometry: the independent reference the lattice deposition is judged by.
 
-It shares no code with the solver: it imports numpy, scipy and nothing of sphpetsc (a ScanPath is
-used through its public methods ``pieces``, ``centre`` and ``power`` only).
+It shares no code with the solver: it imports numpy and scipy only (a ScanPath is used through
+its methods ``pieces``, ``centre`` and ``power``; a powder.Packing through ``centres``,
+``solid_radii`` and ``substrate``).
 
-Geometry.  The solid is the union of the spheres (centres c_j, radii R_j: the solid radii) and the
-axis-aligned box ``box = (xmin, xmax, ymin, ymax, zmin, zmax)`` (the substrate; None: no box).
-A vertical ray at (x, y) meets sphere j on [cz_j - s_j, cz_j + s_j], s_j = sqrt(R_j^2 - rho_j^2)
-(rho_j its lateral distance from c_j), and the box on [zmin, zmax] when (x, y) lies over it.  The
-light meets solid, leaves it, crosses a gap and may meet the next sphere; Beer-Lambert absorption
-acts along the solid parts only, so a ray keeps exp(-alpha L) of its power, L(x, y) = the length of
-the union of its intervals (overlaps, the necks of sintered spheres and the spheres' parts sunk in
-the box, counted once).  ``chord_lengths`` computes L exactly: the (ray, sphere) pairs come from a
-hash grid on the spheres' (x, y) (cells of the largest radius), and the union of each ray's
-intervals by one sort and a segmented running maximum of the interval ends.
+Geometry.  The solid is the union of the spheres (centres c_j, radii R_j: the solid radii, necks
+included) and the axis-aligned box ``box = (xmin, xmax, ymin, ymax, zmin, zmax)`` (the substrate;
+None: none), optionally clipped to a vertical ``column`` (xmin, xmax, ymin, ymax), as
+powder.Packing.inside clips the body to its footprint.  A vertical ray at (x, y) meets sphere j
+on [cz_j - s_j, cz_j + s_j], s_j = sqrt(R_j^2 - rho_j^2) (rho_j its lateral distance from c_j),
+and the box on [zmin, zmax] over its top.  The light meets solid, leaves it, crosses a gap and may
+meet the next sphere; Beer-Lambert absorption acts along the solid only, so the ray keeps
+exp(-alpha L) of its power, L(x, y) = the length of the union of its intervals (the necks of
+sintered spheres and the parts of spheres sunk in the box counted once).  ``chord_lengths``
+computes L exactly: the (ray, sphere) pairs from a hash grid on the spheres' (x, y) (cells of the
+largest radius), the union of each ray's intervals by one sort and a running maximum of the
+interval ends; an isolated interval counts its own 2 s_j, bit for bit.  1e6 rays on 1000 spheres:
+~1.2 s.
 
-Beam (SPEC 2, constant radius): the normalised Gaussian G = exp(-r^2/w0^2) / (pi w0^2) about the
-spot centre (xc, yc); the fraction of eta P absorbed is int G (1 - exp(-alpha L)) dx dy.  It is split
-as in absorption.py into the bare box and the spheres' excess:
+Beam (SPEC 2, constant radius w0): G = exp(-r^2/w0^2) / (pi w0^2) about the spot centre (xc, yc);
+the fraction of eta P absorbed is F = int G (1 - exp(-alpha L)) dx dy.  As in absorption.py it is
+split into the bare box and the spheres' excess,
 
-    F = F_rect (1 - e^{-alpha H}) + int_spheres G (e^{-alpha L_box} - e^{-alpha L}),
+    F = F_rect (1 - e^{-alpha H}) + int G (e^{-alpha L_box} - e^{-alpha L}) dx dy,
 
 F_rect the Gaussian's mass on the box's top (erf differences, exact), H = zmax - zmin, L_box = H over
-the box and 0 elsewhere.  The excess vanishes outside the spheres' footprints, so only they are
-integrated, over the beam's window |x - xc|, |y - yc| <= 6.5 w0 (what lies beyond carries < 1e-18).
+the box's top and 0 elsewhere.  The excess vanishes outside the spheres' footprints, so only they
+are integrated, within |x - xc|, |y - yc| <= 5 w0 (beyond: < 3e-12 of the beam).
 
-Quadrature of the excess, and why it converges fast although L is not smooth:
+Quadrature of the excess.  L is not smooth: it has a square root at each silhouette (s_j -> 0), a
+kink where two interval ends cross (the ray passes through the circle where two spheres' surfaces
+meet, or where a sphere meets a box face z = zmin, zmax) and jumps at the box's edges; with alpha
+infinite the integrand is the footprints' indicator, so a plain ray grid converges erratically (as
+lattice points fill a disk, ~h^1.5) and Gauss over the plane not at all.  Between those curves the
+integrand is analytic, and every curve is known in closed form, so:
 
-* L (hence the integrand) is analytic between the curves where the order of the interval ends on a
-  ray changes, and has a square root at a sphere's silhouette (s_j -> 0), a kink where two
-  interval ends cross (the ray passes through the intersection circle of two spheres, or of a
-  sphere and a box face z = zmin, zmax) and a jump at the box's edges.  With alpha infinite the
-  integrand is the footprints' indicator: discontinuous at the silhouettes, so a plain ray grid
-  converges erratically (the lattice points of a disk) and Gauss over the plane not at all.
-* Lines x = const, each integrated exactly piece by piece in y: on each line the y of every such
-  curve is known in closed form (a silhouette circle, a sphere/face circle, the projection of two
-  spheres' intersection circle: an ellipse, or a segment when they sit at one height, and the
-  box's edges), so the pieces between them are analytic in y up to square roots at their ends.
-* Each piece [a, b] is mapped by y = a + (b - a) sin^2(pi u / 2), which turns a square root at
+* Strips and lines.  The window is cut into strips in y about 1.5 R_max high (their edges moved,
+  within a quarter strip, away from the curves' vertical tangents), each strip into lines
+  x = const; on each line the y of every curve crossing it is known (a silhouette circle, a
+  sphere/face circle, the projection of two spheres' meeting circle: an ellipse, or a segment when
+  they sit at one height, the strip's edges, which include the box's y-edges), so the line splits
+  into pieces on which the integrand is analytic up to square roots at their ends.  Only pieces
+  inside a footprint are integrated.
+* Pieces.  Each [a, b] is mapped by y = a + (b - a) sin^2(pi u / 2), which turns a square root at
   either end into an analytic function of u, and integrated by composite 8-node Gauss-Legendre in
-  u: panels at most h wide in y, h = 8 min(w0, min R_j) / rays, so the Gaussian and the spheres are
-  resolved by ``rays`` nodes across the smaller of w0 and the smallest radius.
-* alpha finite: near a silhouette 1 - e^{-alpha L} rises over a layer of width ~1/(alpha^2 R); in
-  u it is e^{-beta u}-like, beta = pi alpha sqrt(2 R (b - a)), so each piece's end panels are
-  graded geometrically (ratio 4) down to 1/beta (at most 10 levels; below that the layer carries
-  < 1e-12 of the piece).
-* The outer integral over x (the lines) is the same rule on the intervals between the x where
-  those curves have vertical tangents or cross each other: the silhouettes' x-extents and pairwise
-  crossings, the sphere/face circles' extents and their crossings with the box's y-edges, the
-  ellipses' extents, the box's x-edges.  Crossings of an ellipse with another curve are not break
-  points; the integral over x is C1 there, which is what limits the observed order.
+  u on panels at most h wide in y, h = 8 min(w0, min R_j) / rays: ``rays`` nodes across the smaller
+  of w0 and the smallest sphere.
+* The lines.  The integral over x of each strip is the same rule on the intervals between the x
+  where the curves have vertical tangents inside the strip, cross each other (two circles) or
+  cross the strip's edges, and the box's x-edges.  Crossings involving an ellipse are not break
+  points: the x-integrand is C1 there, which is what limits the observed order.
+* Finite alpha.  Across a silhouette 1 - e^{-alpha L} rises in a layer ~1/(alpha^2 R) wide; in u it
+  is e^{-beta u}-like, beta = pi alpha sqrt(2 R_max (b - a)).  Where the light reaching the layer
+  is not negligible (e^{-alpha L} > 1e-10 at the end: a silhouette hidden in another sphere or over
+  a thick substrate has none), the end panel is graded geometrically (ratio 4, at most 10 levels)
+  until beta times its width is below 4, where 8-node Gauss is good to ~1e-9 on it.
 
-Accuracy (measured by doubling ``rays``; tests/test_absorption_spheres.py): a 7-sphere cluster
-(a hexagon of sintered spheres around a centre one, sunk into the substrate, a beam with w0 = R) at
-alpha R = 0.3 ... 10 and alpha infinite: |F(rays) - F(2 rays)| / F < 1e-7 already at rays = 16 and
-< 1e-9 at the default rays = 32, in ~0.15 s (about 1e5 rays) per fraction.  Closed forms (one sphere,
-any beam; a sphere in the beam axis with alpha finite) are met to 1e-12.
+Accuracy, measured by doubling ``rays`` (tests/test_absorption_spheres.py and the study behind the
+numbers here): on the powder-cluster case (7 spheres of radius 2 w0 with 5 % necks on a 2 w0
+substrate; alpha = 2e4 and 2e5 1/m; beam on the middle sphere, a neck, the rim) the relative change
+from the default rays = 16 to 32 is <= 4e-10 (8 to 16: <= 2e-9; 4 to 8: <= 3e-7), ~0.05-0.15 s a
+fraction (1e4-1e5 rays).  On a tilted, polydisperse 7-sphere cluster sunk in a thin substrate
+(w0 = 0.3 ... 3 R, alpha R = 0.3 ... 300 and infinite, 45 beam positions) the error against
+rays = 64 is <= 1.3e-9 at the default, <= 6e-8 at 8, ~0.2 s.  Closed forms (one sphere under any
+beam, a weakly absorbing sphere over the substrate) are met to 1e-11, absorption.py's hemisphere
+on its base to 2e-9, a brute-force ray grid to its own error (1e-7 at 4000^2 rays).  The cost
+grows with the curves in the window: a beam of w0 = R on a two-layer bed (~130 spheres in its
+window) takes ~2e6 rays, ~3 s; w0 = 2.5 R (~540 spheres) ~1.3e7 rays, ~20 s.
 
-Power, W: eta times the beam's power times the fraction, averaged over [t0, t1] by Gauss-Legendre
+Power, W: eta times the path's power times the fraction, averaged over [t0, t1] by Gauss-Legendre
 in time on each lit piece of the path between segment ends (8 nodes on panels over which the spot
-travels at most w0 / 2: the fraction is the Gaussian's convolution with the footprint, analytic on
-the scale w0) and one node for a piece whose spot does not move (exact).
+travels at most w0 / 2: the fraction, the Gaussian's convolution with the absorptance, is analytic
+on the scale w0) and one node on a piece whose spot does not move (exact).
 """
 
 from __future__ import annotations
@@ -75,11 +87,14 @@ from scipy.special import erf
 DEFAULT_RAYS = 16            # quadrature nodes across min(w0, smallest radius), in x and in y
 _GL8 = np.polynomial.legendre.leggauss(8)
 _WINDOW = 5.0                # the beam is integrated over |x - xc|, |y - yc| <= 5 w0
-_STRIP = 8.0                 # the window is cut into strips in y about 8 (largest radius) high
+_STRIP = 1.5                 # the window is cut into strips in y about 1.5 (largest radius) high
 _GRADE = 4.0                 # ratio of the graded end panels
+_GRADE_FROM = 4.0            # grade an end where beta exceeds 4 / (its panel in u)
+_LAYER_CUT = 1e-10           # no grading where the light reaching the layer is below 1e-10
 _MAX_GRADE = 10              # at most 10 graded panels at each end of a piece
 _TIME_PANEL = 0.5            # the spot travels at most this many w0 per time panel
 _CHUNK = 250_000             # rays per batch in chord_lengths
+_PIECES = 50_000             # pieces (lines' analytic intervals) per batch of rays
 
 
 # ---------------------------------------------------------------------------------------------
@@ -209,16 +224,16 @@ def chord_lengths(x, y, centres, radii, box=None) -> np.ndarray:
 def _piece_rule(a, b, h, beta_a, beta_b):
     """Nodes and weights for int_a^b f on each piece [a_p, b_p]: y = a + (b - a) sin^2(pi u / 2)
     (a square root at either end becomes analytic in u), u in [0, 1] split into n uniform panels
-    (at most h wide in y) whose end panels are graded geometrically (ratio 4) down to 1/beta at an
-    end with beta > 1 (the silhouettes' absorption layer), 8-node Gauss on each panel.
-    Returns (piece index, node, weight) per node."""
+    (at most h wide in y), an end panel graded geometrically (ratio 4) where beta there (0: no
+    layer) times its width exceeds 4, 8-node Gauss on each panel.  Returns (piece index, node,
+    weight) per node."""
     width = b - a
     n = np.maximum(1, np.ceil(0.5 * math.pi * width / h)).astype(np.int64)
     d = 1.0 / n                                        # uniform panel in u
 
     def levels(beta):
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            bd = np.where(np.isfinite(beta), beta * d, 0.0)
+            bd = np.where(np.isfinite(beta), beta * d / _GRADE_FROM, 0.0)
             g = np.where(bd > 1.0, np.ceil(np.log(np.maximum(bd, 1.0)) / math.log(_GRADE)), 0.0)
         return np.minimum(g, _MAX_GRADE).astype(np.int64)
 
@@ -374,7 +389,7 @@ def _over(lines, lo, hi):
     return ln, f
 
 
-def _strip_nodes(ya, yb, x_window, feats, box, h, beta, tiny):
+def _strip_nodes(ya, yb, x_window, feats, box, h, beta, layer, tiny):
     """Rays and weights of the excess on the strip ya <= y <= yb (module docstring)."""
     circ, sil, (p, e, rho), (kx, ky, kf) = feats
     cin = (circ[:, 1] - circ[:, 2] < yb) & (circ[:, 1] + circ[:, 2] > ya)
@@ -391,29 +406,33 @@ def _strip_nodes(ya, yb, x_window, feats, box, h, beta, tiny):
 
     # x break points: the curves' vertical tangents and crossings inside the strip, where they
     # cross its edges, the box's x-edges
-    xs, fl = [np.array([x_lo, x_hi])], [np.zeros(2, bool)]
+    xs, ys, fl = [np.array([x_lo, x_hi])], [np.full(2, np.nan)], [np.zeros(2, bool)]
+
+    def add(x, y, flag):
+        xs.append(x)
+        ys.append(np.broadcast_to(y, x.shape))
+        fl.append(np.broadcast_to(flag, x.shape))
+
     at = (circ[:, 1] >= ya) & (circ[:, 1] <= yb)
-    xs += [circ[at, 0] - circ[at, 2], circ[at, 0] + circ[at, 2]]
-    fl += [sil[at], sil[at]]
-    for ys in (ya, yb):
-        q = circ[:, 2] ** 2 - (ys - circ[:, 1]) ** 2
+    for side in (-1.0, 1.0):
+        add(circ[at, 0] + side * circ[at, 2], circ[at, 1], sil[at])
+    for y_edge in (ya, yb):
+        q = circ[:, 2] ** 2 - (y_edge - circ[:, 1]) ** 2
         k = q > 0
-        xs += [circ[k, 0] - np.sqrt(q[k]), circ[k, 0] + np.sqrt(q[k])]
-        fl += [sil[k], sil[k]]
-        for v in _ellipse_cut(p, e, rho, 1, ys):
-            xs.append(v[np.isfinite(v)])
-            fl.append(np.zeros(int(np.isfinite(v).sum()), bool))
+        for side in (-1.0, 1.0):
+            add(circ[k, 0] + side * np.sqrt(q[k]), y_edge, sil[k])
+        for v in _ellipse_cut(p, e, rho, 1, y_edge):
+            add(v[np.isfinite(v)], y_edge, False)
     k = (ky >= ya) & (ky <= yb)
-    xs.append(kx[k])
-    fl.append(kf[k])
+    add(kx[k], ky[k], kf[k])
     for xe, ye in _ellipse_extents(p, e, rho, 0):
         k = (ye >= ya) & (ye <= yb)
-        xs.append(xe[k])
-        fl.append(np.zeros(int(k.sum()), bool))
+        add(xe[k], ye[k], False)
     if box is not None:
-        xs.append(np.array([box[0], box[1]]))
-        fl.append(np.zeros(2, bool))
-    xb, xf = np.concatenate(xs), np.concatenate(fl)
+        add(np.array([box[0], box[1]]), np.nan, False)
+    xb, yq, xf = np.concatenate(xs), np.concatenate(ys), np.concatenate(fl)
+    xf = xf.copy()
+    xf[xf] = layer(xb[xf], yq[xf])                    # only where the layer carries power
     _, a, b, fa, fb = _pieces(np.zeros(xb.size, np.int64), xb, xf, x_lo, x_hi, tiny)
     _, lines, wx = _piece_rule(a, b, h, beta(b - a, fa), beta(b - a, fb))
     order = np.argsort(lines, kind="stable")
@@ -455,27 +474,35 @@ def _strip_edges(lo, hi, r_max, tangents):
     return edges
 
 
-def _excess_nodes(xc, yc, w0, alpha, c, r, box, rays):
-    """Rays (x, y) and weights of the quadrature of the spheres' excess (module docstring)."""
-    half = _WINDOW * w0
+def _excess_nodes(window, w0, alpha, c, r, box, rays):
+    """Rays (x, y) and weights of the quadrature of the spheres' excess over the rectangle
+    ``window`` = (x0, x1, y0, y1) (module docstring), in batches."""
     h = len(_GL8[0]) * min(w0, float(r.min())) / rays
     r_max = float(r.max())
-    tiny = 1e-13 * max(half, r_max)
+    tiny = 1e-13 * max(window[1] - window[0], window[3] - window[2], r_max)
 
     def beta(width, flag):                  # the end's absorption layer, in u (module docstring)
         return np.where(flag, math.pi * alpha * np.sqrt(2.0 * r_max * width), 0.0)
 
+    def layer(x, y):
+        """Whether a silhouette's absorption layer at (x, y) carries power: the light that reaches
+        it, e^{-alpha L} there, is not negligible (the layer is resolved by grading)."""
+        if math.isinf(alpha) or len(x) == 0:
+            return np.zeros(len(x), bool)
+        return np.exp(-alpha * chord_lengths(x, y, c, r, box)) > _LAYER_CUT
+
     circ, sil = _circles(c, r, box)
     feats = (circ, sil, _intersection_circles(c, r), _circle_crossings(circ, sil))
-    y_lo = max(yc - half, float((c[:, 1] - r).min()))
-    y_hi = min(yc + half, float((c[:, 1] + r).max()))
+    y_lo = max(window[2], float((c[:, 1] - r).min()))
+    y_hi = min(window[3], float((c[:, 1] + r).max()))
+    if not y_hi > y_lo:
+        return
     (_, lo), (_, hi) = _ellipse_extents(*feats[2], 0)
     edges = _strip_edges(y_lo, y_hi, r_max, np.concatenate([circ[:, 1], lo, hi]))
     if box is not None:
         edges = np.union1d(edges, [v for v in box[2:4] if y_lo < v < y_hi])
-    xs, ys, ws = [], [], []
     for ya, yb in zip(edges[:-1], edges[1:]):
-        got = _strip_nodes(ya, yb, (xc - half, xc + half), feats, box, h, beta, tiny)
+        got = _strip_nodes(ya, yb, window[:2], feats, box, h, beta, layer, tiny)
         if got is None:
             continue
         lines, wx, pl, pa, pb, fa, fb = got
@@ -483,45 +510,62 @@ def _excess_nodes(xc, yc, w0, alpha, c, r, box, rays):
         covered = np.bincount(_footprint_pairs(lines[pl], 0.5 * (pa + pb), c[:, :2], r)[0],
                               minlength=len(pl)) > 0
         pl, pa, pb, fa, fb = pl[covered], pa[covered], pb[covered], fa[covered], fb[covered]
-        piece, yn, wy = _piece_rule(pa, pb, h, beta(pb - pa, fa), beta(pb - pa, fb))
-        line = pl[piece]
-        xs.append(lines[line])
-        ys.append(yn)
-        ws.append(wx[line] * wy)
-    if not xs:
-        return np.zeros(0), np.zeros(0), np.zeros(0)
-    return np.concatenate(xs), np.concatenate(ys), np.concatenate(ws)
+        for f, y_end in ((fa, pa), (fb, pb)):
+            f[f] = layer(lines[pl[f]], y_end[f])
+        ba, bb = beta(pb - pa, fa), beta(pb - pa, fb)
+        for s in range(0, len(pl), _PIECES):         # batches: bounded memory
+            cut = slice(s, s + _PIECES)
+            piece, yn, wy = _piece_rule(pa[cut], pb[cut], h, ba[cut], bb[cut])
+            line = pl[cut][piece]
+            yield lines[line], yn, wx[line] * wy
 
 
-def absorbed_fraction(xc, yc, w0, alpha, centres, radii, box=None, rays: int = DEFAULT_RAYS) -> float:
+def absorbed_fraction(xc, yc, w0, alpha, centres, radii, box=None, rays: int = DEFAULT_RAYS,
+                      column=None) -> float:
     """Fraction of a Gaussian beam (1/e radius w0, centred at (xc, yc), along -z) that the union of
-    the spheres and the box absorbs: int exp(-r^2/w0^2) / (pi w0^2) (1 - exp(-alpha L)) dx dy,
-    alpha in 1/m (math.inf: opaque).  ``rays``: quadrature nodes across min(w0, smallest radius)
-    (module docstring: relative error < 1e-9 at the default 32, < 1e-7 at 16)."""
+    the spheres (centres (m, 3), radii (m,)) and the box (xmin, xmax, ymin, ymax, zmin, zmax)
+    (None: no box) absorbs: int exp(-r^2/w0^2) / (pi w0^2) (1 - exp(-alpha L)) dx dy, alpha in
+    1/m (math.inf: opaque).  ``column`` = (xmin, xmax, ymin, ymax): the body is clipped to that
+    column (rays outside it meet nothing), as powder.Packing.inside clips to the footprint; None:
+    not clipped.  ``rays``: quadrature nodes across min(w0, smallest radius) in x and in y
+    (module docstring: the measured error)."""
     w0, alpha, xc, yc = float(w0), float(alpha), float(xc), float(yc)
     if not (w0 > 0 and alpha >= 0 and rays >= 1):
         raise ValueError(f"absorption_spheres: need w0 > 0, alpha >= 0, rays >= 1 "
                          f"(w0 = {w0!r}, alpha = {alpha!r}, rays = {rays!r})")
     c, r = _as_spheres(centres, radii)
     box = _as_box(box)
+    half = _WINDOW * w0
+    window = [xc - half, xc + half, yc - half, yc + half]
+    if column is not None:
+        col = tuple(float(v) for v in column)
+        if len(col) != 4 or not (col[0] < col[1] and col[2] < col[3]):
+            raise ValueError(f"absorption_spheres: column must be (xmin, xmax, ymin, ymax), got {column!r}")
+        window = [max(window[0], col[0]), min(window[1], col[1]),
+                  max(window[2], col[2]), min(window[3], col[3])]
+        if box is not None:
+            box = (max(box[0], col[0]), min(box[1], col[1]), max(box[2], col[2]), min(box[3], col[3]),
+                   box[4], box[5])
+            if not (box[0] < box[1] and box[2] < box[3]):
+                box = None
+    if not (window[1] > window[0] and window[3] > window[2]):
+        return 0.0
     total = 0.0
     if box is not None:
         total += _rect_mass(box, w0, xc, yc) * (1.0 - float(_transmitted(alpha, np.array(box[5] - box[4]))))
     if alpha == 0 or len(r) == 0:
         return total
-    half = _WINDOW * w0
-    near = ((c[:, 0] + r > xc - half) & (c[:, 0] - r < xc + half)
-            & (c[:, 1] + r > yc - half) & (c[:, 1] - r < yc + half))
+    near = ((c[:, 0] + r > window[0]) & (c[:, 0] - r < window[1])
+            & (c[:, 1] + r > window[2]) & (c[:, 1] - r < window[3]))
     if not near.any():
         return total
     c, r = c[near], r[near]
-    x, y, w = _excess_nodes(xc, yc, w0, alpha, c, r, box, rays)
-    if len(w) == 0:
-        return total
-    length = chord_lengths(x, y, c, r, box)
-    length_box = np.where(_in_box(x, y, box), box[5] - box[4], 0.0) if box is not None else 0.0 * x
-    gauss = np.exp(-((x - xc) ** 2 + (y - yc) ** 2) / (w0 * w0)) / (math.pi * w0 * w0)
-    return total + float(np.dot(w, gauss * (_transmitted(alpha, length_box) - _transmitted(alpha, length))))
+    for x, y, w in _excess_nodes(window, w0, alpha, c, r, box, rays):
+        length = chord_lengths(x, y, c, r, box)
+        length_box = np.where(_in_box(x, y, box), box[5] - box[4], 0.0) if box is not None else 0.0 * x
+        gauss = np.exp(-((x - xc) ** 2 + (y - yc) ** 2) / (w0 * w0)) / (math.pi * w0 * w0)
+        total += float(np.dot(w, gauss * (_transmitted(alpha, length_box) - _transmitted(alpha, length))))
+    return total
 
 
 # ---------------------------------------------------------------------------------------------
@@ -529,8 +573,8 @@ def absorbed_fraction(xc, yc, w0, alpha, centres, radii, box=None, rays: int = D
 
 @dataclass(frozen=True)
 class Beam:
-    """One beam along -z: absorbed fraction eta, 1/e radius w0 [m] (constant: SPEC 2's constant
-    radius), absorption coefficient alpha [1/m], and its ScanPath (power and spot centre)."""
+    """One beam along -z: absorbed fraction eta, 1/e radius w0 [m] (SPEC 2's constant radius),
+    absorption coefficient alpha [1/m], and its ScanPath (the power and the spot centre)."""
     eta: float
     w0: float
     alpha: float
@@ -543,18 +587,31 @@ def _as_beam(item) -> Beam:
     item = tuple(item)
     if len(item) == 4:
         return Beam(*item)
-    if len(item) == 2:                                # (laser-like, path), e.g. zip(scene.lasers, scene.paths)
+    if len(item) == 2:                  # (laser, path), e.g. zip(scene.lasers, scene.paths)
         las, path = item
         if getattr(las, "radius", "constant") != "constant":
             raise ValueError("absorption_spheres: only the constant beam radius is supported "
                              f"(laser.radius = {las.radius!r})")
+        d = np.asarray(getattr(las, "direction", (0.0, 0.0, -1.0)), dtype=float)
+        if not (d[0] == 0 and d[1] == 0 and d[2] < 0):
+            raise ValueError(f"absorption_spheres: the beam must run along -z (laser.direction = "
+                             f"{tuple(d)})")
         return Beam(las.eta, las.w0, las.alpha, path)
-    raise ValueError(f"absorption_spheres: a beam is Beam, (eta, w0, alpha, path) or (laser, path); "
+    raise ValueError(f"absorption_spheres: a beam is a Beam, (eta, w0, alpha, path) or (laser, path); "
                      f"got {item!r}")
 
 
-def _as_packing(spheres):
-    """(centres, radii) from a packing-like object (centres and solid_radii, or radii) or a pair."""
+def substrate_of(packing):
+    """(box, column) of a powder.Packing-like object with ``substrate`` = (Lx, Ly, Lz, z_top): the
+    substrate cuboid [-Lx/2, Lx/2] x [-Ly/2, Ly/2] x [z_top - Lz, z_top] and its footprint's column
+    (the body is clipped to it: Packing.inside)."""
+    lx, ly, lz, z_top = (float(v) for v in packing.substrate)
+    box = (-0.5 * lx, 0.5 * lx, -0.5 * ly, 0.5 * ly, z_top - lz, z_top)
+    return box, box[:4]
+
+
+def _spheres_of(spheres):
+    """(centres, radii) of a packing-like object (centres and solid_radii, or radii) or a pair."""
     if hasattr(spheres, "centres"):
         radii = getattr(spheres, "solid_radii", None)
         return spheres.centres, spheres.radii if radii is None else radii
@@ -564,8 +621,9 @@ def _as_packing(spheres):
 
 def time_nodes(path, w0: float, t0: float, t1: float):
     """Times and power weights [W] with sum_k w_k f(centre(t_k)) = 1/(t1 - t0) int P f dt (t1 = t0:
-    the power at t0): 8-node Gauss-Legendre on panels of each lit piece over which the spot travels
-    at most w0 / 2, one node on a piece whose spot does not move."""
+    the power at t0): 8-node Gauss-Legendre on panels of each lit piece of the path (between
+    segment ends, path.pieces) over which the spot travels at most w0 / 2, one node on a piece
+    whose spot does not move (exact: the power is constant on it)."""
     t0, t1 = float(t0), float(t1)
     if t1 < t0:
         raise ValueError(f"absorption_spheres: t1 = {t1!r} is before t0 = {t0!r}")
@@ -591,14 +649,26 @@ def time_nodes(path, w0: float, t0: float, t1: float):
     return np.concatenate(times), np.concatenate(weights)
 
 
-def absorbed_power(spheres, box, beams, t0: float, t1: float, rays: int = DEFAULT_RAYS) -> float:
-    """Power [W] the powder bed absorbs from every beam, averaged over [t0, t1] (t1 = t0: at t0).
+def absorbed_power(spheres, box, beams, t0: float, t1: float, *, column=None,
+                   rays: int = DEFAULT_RAYS) -> float:
+    """Power [W] the bed absorbs from every beam, averaged over [t0, t1] (t1 = t0: at t0).
 
-    spheres: a packing-like object (``centres`` (m, 3) and ``solid_radii`` or ``radii``) or a pair
-    (centres, radii); box: the substrate (xmin, xmax, ymin, ymax, zmin, zmax) or None; beams: an
-    iterable of Beam(eta, w0, alpha, path), (eta, w0, alpha, path) tuples or (laser, path) pairs
-    (laser with eta, w0, alpha; path a ScanPath)."""
-    centres, radii = _as_packing(spheres)
+    spheres: a powder.Packing (its solid radii are used) or any object with ``centres`` (m, 3)
+    and ``solid_radii`` (or ``radii``), or a pair (centres, radii);
+    box: the substrate (xmin, xmax, ymin, ymax, zmin, zmax), None (spheres in free space), or
+    "substrate": the packing's own (substrate_of), the body then clipped to its footprint's
+    column unless ``column`` is given;
+    beams: an iterable of Beam(eta, w0, alpha, path), (eta, w0, alpha, path) tuples or
+    (laser, path) pairs (zip(scene.lasers, scene.paths): laser.eta, .w0, .alpha; a constant
+    radius along -z), path a ScanPath;
+    column: (xmin, xmax, ymin, ymax) the body is clipped to, or None;
+    rays: the quadrature's resolution (absorbed_fraction)."""
+    centres, radii = _spheres_of(spheres)
+    if isinstance(box, str):
+        if box != "substrate":
+            raise ValueError(f"absorption_spheres: box must be a 6-tuple, None or 'substrate', got {box!r}")
+        box, own_column = substrate_of(spheres)
+        column = own_column if column is None else column
     c, r = _as_spheres(centres, radii)
     total = 0.0
     for item in beams:
@@ -607,7 +677,7 @@ def absorbed_power(spheres, box, beams, t0: float, t1: float, rays: int = DEFAUL
         if len(times) == 0:
             continue
         xs, ys = beam.path.centre(times)
-        frac = [absorbed_fraction(float(xc), float(yc), beam.w0, beam.alpha, c, r, box, rays)
+        frac = [absorbed_fraction(float(xc), float(yc), beam.w0, beam.alpha, c, r, box, rays, column)
                 for xc, yc in zip(np.ravel(xs), np.ravel(ys))]
-        total += beam.eta * float(np.dot(weights, frac))
+        total += float(beam.eta) * float(np.dot(weights, frac))
     return float(total)
