@@ -10,7 +10,6 @@ All quantities are SI: metres, seconds, watts, kelvin.  Temperatures are rises a
 
 from __future__ import annotations
 
-import difflib
 import importlib.resources
 import math
 import tomllib
@@ -22,11 +21,11 @@ from typing import Any
 
 from .effects import effect_tables
 from .errors import SceneError
+from .beam_paths import beam_path, linear_velocity, resolve_file
+from .beam_paths import suggest as _suggest
 from .path import ScanPath
 from .powder import POWDER_KEYS, make_packing
-from .raster import RASTER_KEYS, raster_path, validate_raster
-from .scanpath_files import FORMATS as PATH_FORMATS
-from .scanpath_files import read_scan_path
+from .raster import RASTER_KEYS
 
 FACES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
 
@@ -162,11 +161,6 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "ts_type": ("str", "euler", None),                # PETSc -ts_type overrides
     },
 }
-
-
-def _suggest(key: str, options) -> str:
-    close = difflib.get_close_matches(key, list(options), n=1, cutoff=0.5)
-    return f" (did you mean '{close[0]}'?)" if close else ""
 
 
 def _convert(path: str, kind: str, value: Any):
@@ -404,7 +398,7 @@ class Scene:
     def velocity(self) -> float:
         """The first beam's speed along +x in m/s (from laser.velocity or laser.nu); 0 for a beam
         on a scan path (see ``path``)."""
-        return _linear_velocity(self.laser, self.material)
+        return linear_velocity(self.laser, self.material)
 
     @property
     def path(self) -> ScanPath:
@@ -449,12 +443,6 @@ class Scene:
             elif section:
                 out[section] = table(getattr(self, section))
         return out
-
-
-def _linear_velocity(laser, material) -> float:
-    if laser.nu > 0:
-        return laser.nu * 4.0 * material.diffusivity / laser.w0
-    return laser.velocity
 
 
 SECTION_TYPES = {"material": Material, "geometry": Geometry, "particles": Particles,
@@ -611,41 +599,6 @@ def _beam_tables(doc: dict) -> list:
     return beams
 
 
-def _resolve_file(name: str, source: str, key: str) -> Path:
-    """A path file named in a scene: relative to the scene file's folder, else to the working
-    directory."""
-    p = Path(name).expanduser()
-    candidates = [p] if p.is_absolute() else ([Path(source).parent / p] if source else []) + [Path.cwd() / p]
-    for c in candidates:
-        if c.is_file():
-            return c
-    where = " or ".join(repr(str(c)) for c in candidates)
-    raise SceneError(f"{key}: scan-path file {name!r} not found (looked for {where})")
-
-
-def _beam_path(las: Laser, raster: dict | None, prefix: str, material: Material, end_time, source: str):
-    """The beam's ScanPath from its [scan] raster, its path file, or x0/y0/velocity."""
-    straight = las.velocity > 0 or las.nu > 0 or las.x0 != 0 or las.y0 != 0
-    if raster is not None or las.path:
-        if raster is not None and las.path:
-            raise SceneError(f"{prefix}.path: give a path file or a [scan] raster, not both")
-        if straight:
-            raise SceneError(f"{prefix}.path: a beam on a scan path takes its positions from the path; "
-                             "drop laser.x0, y0, velocity and nu")
-    if raster is not None:
-        validate_raster(raster)
-        return raster_path(raster, las.power)
-    if las.path:
-        if las.path_format not in PATH_FORMATS:
-            raise SceneError(f"{prefix}.path_format: " + ("required with laser.path" if not las.path_format
-                             else f"unknown format {las.path_format!r}{_suggest(las.path_format, PATH_FORMATS)}")
-                             + "; one of " + ", ".join(PATH_FORMATS))
-        return read_scan_path(_resolve_file(las.path, source, f"{prefix}.path"), las.path_format, las.power)
-    if las.path_format:
-        raise SceneError(f"{prefix}.path_format: given without laser.path")
-    return ScanPath.linear_pass(las.x0, las.y0, _linear_velocity(las, material), end_time, las.power)
-
-
 def _packing(values: dict, geometry: dict, source: str):
     """The powder layer's spheres: generated, read from powder.file (relative to the scene file,
     else to the working directory) or the seven-sphere cluster."""
@@ -653,7 +606,7 @@ def _packing(values: dict, geometry: dict, source: str):
     if values.get("packing") == "file":
         if not values.get("file"):
             raise SceneError("powder.file: required with powder.packing = \"file\"")
-        values["file"] = _resolve_file(values["file"], source, "powder.file")
+        values["file"] = resolve_file(values["file"], source, "powder.file")
     return make_packing(values, geometry["size"])
 
 
@@ -710,11 +663,11 @@ def scene_from_dict(doc: dict, source: str = "") -> Scene:
     w0 = lasers[0].w0
     # the scan paths first (they may set the run's end), then the straight passes (they last the run)
     prefixes = [f"laser[{i + 1}]" if several else "laser" for i in range(len(lasers))]
-    scanned = {i: _beam_path(las, r, prefixes[i], material, 0.0, source)
+    scanned = {i: beam_path(las, r, prefixes[i], material, 0.0, source)
                for i, (las, r) in enumerate(zip(lasers, rasters)) if r is not None or las.path}
     run = _resolve_times(converted["run"], material, w0, max((p.t_end for p in scanned.values()), default=None))
     end_time = run["end_tau"] * w0 ** 2 / (4.0 * material.diffusivity)
-    paths = tuple(scanned[i] if i in scanned else _beam_path(las, None, prefixes[i], material, end_time, source)
+    paths = tuple(scanned[i] if i in scanned else beam_path(las, None, prefixes[i], material, end_time, source)
                   for i, las in enumerate(lasers))
     converted["run"] = run
     sections = {s: SECTION_TYPES[s](**converted[s]) for s in SECTION_TYPES if s not in ("laser", "material")}
@@ -773,35 +726,6 @@ def _check_consistency(scene: Scene) -> None:
         raise SceneError("laser.depth: \"column\" is the powder layer's (geometry.shape = \"powder_layer\")")
     if "zmax" in scene.boundary.dirichlet and scene.has_laser:
         raise SceneError("boundary.dirichlet: the laser enters through zmax, which cannot be a wall")
-
-
-def spot_leaves_body(scene) -> list:
-    """One message per beam whose lit spot centre leaves the body's top footprint before the run's
-    end (it then deposits nothing there; the run goes on)."""
-    g = scene.geometry
-    half_x, half_y = g.size[0] / 2, g.size[1] / 2
-    out = []
-    for i, (las, path) in enumerate(zip(scene.lasers, scene.paths)):
-        if not las.enabled:
-            continue
-        times = []
-        for ta, tb, seg in path.pieces(path.t_start, scene.end_time):
-            if seg.power <= 0:
-                continue
-            ts = np.linspace(ta, tb, 33)
-            x, y = path.centre(ts)
-            off = (np.abs(x) > half_x + 2 * las.w0) | (np.abs(y) > half_y + 2 * las.w0)
-            if g.shape == "hemisphere":
-                off |= np.hypot(x, y) > g.radius + 2 * las.w0
-            if off.any():
-                times.append(float(ts[np.argmax(off)]))
-                break
-        if times:
-            x, y = path.centre(times[0])
-            out.append(f"laser{'' if len(scene.lasers) == 1 else f' {i + 1}'}: the spot leaves the body at "
-                       f"t = {times[0]:.4g} s (x = {float(x):.3g}, y = {float(y):.3g} m); it deposits nothing "
-                       "while off the body")
-    return out
 
 
 def load_scene(case: str, overrides=()) -> Scene:

@@ -17,10 +17,10 @@ from pathlib import Path
 from mpi4py import MPI
 
 from . import paper, reference
+from .beam_paths import spot_leaves_body
 from .march import Progress, march
 from .observers import (AnalyticError, BeamCentre, FieldFiles, HotRegion, MaximumPrinciple, Notices,
                         ProbeFile, ProbeHistories, Snapshots, SurfaceHistory)
-from .scene import spot_leaves_body
 from .probes import Probes
 from .results import final_arrays, summarise, write_results
 from .simulation import RankZeroViews, set_up
@@ -47,7 +47,8 @@ def observers_for(sim, out_dir, write_fields, keep, say) -> list:
     if sim.comm.rank != 0:
         return per_step
     t_floor = min(0.0, sim.wall_temperature)
-    obs = [Notices(spot_leaves_body(scene) + list(sim.particles.warnings), say), MaximumPrinciple(t_floor, sim.ts_type, sim.dt, say)]
+    obs = [Notices(spot_leaves_body(scene) + list(sim.particles.warnings), say),
+           MaximumPrinciple(t_floor, sim.ts_type, sim.dt, say)]
     if scene.has_laser:
         probes = Probes(scene, sim.views.cell, sim.views.depth, sim.particles.dx)
         obs += [BeamCentre(probes), ProbeFile(probes, sim.views.x),
