@@ -11,7 +11,10 @@ shrinks by 2**(-1/2) per level, plus the order between successive levels); the o
 describe the finest level.  Negative levels need the ``=`` form: ``--refine-study=-2,-1``.
 
 The scene's beams may follow scan paths and there may be several ([[laser]]); "beam_centre_T" is
-T at the first beam's spot centre (on its path) at each output time.  Every bad option, scene key
+T at the first beam's spot centre (on its path) at each output time, on the entry surface (on a
+powder layer: the top of the first solid under the spot).  On a powder layer "surface_T" gives the
+temperature on the surface grid of :mod:`reference_fem.errors` (the top of the solid within 3 w0
+of the spot): mean, min and max per output time.  Every bad option, scene key
 or unsupported scene (a beam not along -z) is one line on stderr and exit code 2.
 The summary is written by :func:`sphpetsc.output.write_json` (a temporary name renamed when
 complete, so a reader never sees a half-written summary; non-finite numbers become null).
@@ -90,13 +93,17 @@ def run_one(scene, *, order, level, dt, solver="auto"):
     xc, yc = scene.path.centre(times)          # the first beam's centre on its path at every output time
     centre = np.vstack([xc, yc, entry_height(scene, xc, yc)])
     use_analytic = analytic_applies(scene)
-    pts = [centre] + ([errors.all_surface_points(scene, times)] if use_analytic else [])
+    on_bed = scene.geometry.shape == "powder_layer"
+    pts = [centre] + ([errors.all_surface_points(scene, times)] if use_analytic or on_bed else [])
     result = solve(scene, order=order, level=level, dt=dt, probe_points=np.hstack(pts),
                    linear_solver=solver)
     summary = dict(result.summary)
     nt = len(times)
     summary["beam_centre_T"] = {repr(float(tau)): float(result.probe_values[i, i])
                                 for i, tau in enumerate(result.taus)}
+    if on_bed:
+        result.probe_values = result.probe_values[:, nt:]
+        summary["surface_T"] = errors.surface_summary(scene, result)
     if use_analytic:
         t0 = time.perf_counter()
         result.probe_values = result.probe_values[:, nt:]

@@ -12,6 +12,12 @@ at the output time, within 3 w0 of it (441 points).  A fixed grid, not mesh node
 metric the same for P1 and P2 and for every mesh level, so a refinement study compares like with
 like; the grid is also finer than the SPH particle spacings (w0/3.2 ... w0/5), so no structure is
 missed.
+
+On a powder layer there is no analytic solution; the same grid then lies on the top of the solid
+under each of its lateral points (:func:`reference_fem.source.entry_height`: the first solid
+along the vertical line from above, a sphere's cap or the substrate in a gap), and
+:func:`surface_summary` reports the FE temperature there (mean, min, max per output time), so two
+FE solves (levels, orders) can be compared on the surface the beam heats.
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 
 from sphpetsc.reference import analytic_field, eq10
+
+from .source import entry_height
 
 SPACING_W0 = 0.25
 RADIUS_W0 = 3.0
@@ -34,10 +42,13 @@ def surface_grid_offsets(scene) -> np.ndarray:
 
 
 def surface_points(scene, t) -> np.ndarray:
-    """(3, n) eq. 10 points on z = 0 around the spot centre at time t."""
+    """(3, n) eq. 10 points on z = 0 around the spot centre at time t (on a powder layer: on the
+    top of the solid under each point)."""
     off = surface_grid_offsets(scene)
     xc, yc = scene.path.centre(t)
-    return np.vstack([off[0] + xc, off[1] + yc, np.zeros(off.shape[1])])
+    x, y = off[0] + xc, off[1] + yc
+    z = entry_height(scene, x, y) if scene.geometry.shape == "powder_layer" else np.zeros(off.shape[1])
+    return np.vstack([x, y, z])
 
 
 def all_surface_points(scene, times) -> np.ndarray:
@@ -58,3 +69,15 @@ def error_vs_analytic(scene, result) -> dict:
     return {"metric": "eq10_surface", "points": n, "spacing_m": SPACING_W0 * scene.laser.w0,
             "radius_m": RADIUS_W0 * scene.laser.w0, "by_tau": by_tau, "max": by_tau[worst],
             "tau_of_max": float(worst)}
+
+
+def surface_summary(scene, result) -> dict:
+    """The FE temperature [K] on the surface grid (:func:`surface_points`) per output time, from a
+    result probed at :func:`all_surface_points`: mean, min and max, and the values themselves."""
+    n = surface_grid_offsets(scene).shape[1]
+    by_tau = {}
+    for i, tau in enumerate(result.taus):
+        T = np.asarray(result.probe_values[i, i * n:(i + 1) * n], dtype=float)
+        by_tau[repr(float(tau))] = {"mean": float(T.mean()), "min": float(T.min()), "max": float(T.max())}
+    return {"where": "the top of the solid under each grid point", "points": n,
+            "spacing_m": SPACING_W0 * scene.laser.w0, "radius_m": RADIUS_W0 * scene.laser.w0, "by_tau": by_tau}

@@ -5,8 +5,9 @@ Discretisation and why:
 * P1 or P2 Lagrange tetrahedra on the graded gmsh mesh of :mod:`reference_fem.mesh`.  Mass M
   (with rho cp) and stiffness K are assembled once; the source is integrated at the quadrature
   points of a separate high-order rule (order 6, 15 positive weights; 7 for P2) with the exact
-  geometric depth (:mod:`reference_fem.source`), because exp(-alpha d) varies by e^0.5 across the
-  finest elements and a nodal interpolation of Q would mis-count the deposited energy.
+  geometric depth (:mod:`reference_fem.source`; on a powder layer the exact optical depth, the
+  solid length above the point, :mod:`reference_fem.bed`), because exp(-alpha d) varies by e^0.5
+  across the finest elements and a nodal interpolation of Q would mis-count the deposited energy.
 * Only the elements with a quadrature point where Q can exceed 1e-18 of its peak during the run
   (lateral distance to any beam's lit track, ``ScanPath.distance_to_track``, and depth) are
   kept, and a spot at one time is evaluated only on the kept elements within its lateral reach
@@ -86,10 +87,14 @@ class SourceOperator:
     A Lagrange basis function takes the same values at the reference quadrature points in every
     element (phi = phi_ref o F^-1, affine or curved), so f = scatter((Q dx) @ Phi_ref^T): no
     per-element basis tables are stored.  ``beams``: (laser, path) of the beams lit during the
-    run; ``beam_elements[b]``: the active elements (indices into ``elements``) beam b can reach."""
+    run; ``beam_elements[b]``: the active elements (indices into ``elements``) beam b can reach.
+    ``depth(x, y, z)``, if given, replaces the scene's exact depth (:func:`reference_fem.source.depth`):
+    a body that is not the scene's own (a diagnostic, e.g. the SPH lattice's cells) with its own
+    depth along the beam."""
 
-    def __init__(self, scene, mesh, element, intorder):
+    def __init__(self, scene, mesh, element, intorder, depth=None):
         self.scene = scene
+        depth = depth or (lambda x, y, z: src.depth(scene, x, y, z))
         qb = Basis(mesh, element, intorder=intorder)
         x = np.asarray(qb.global_coordinates())               # (3, nel, nq)
         dx = qb.dx                                            # (nel, nq)
@@ -97,7 +102,7 @@ class SourceOperator:
         self.beams = [(las, path) for las, path in src.beams(scene) if path.lit(0.0, t_end)]
         reach = []
         if self.beams:
-            d = src.depth(scene, x[0], x[1], x[2])
+            d = depth(x[0], x[1], x[2])
             xy = np.stack([x[0].ravel(), x[1].ravel()], axis=1)
             for las, path in self.beams:
                 # lower bound of alpha d + r^2 / w^2 over the run at each quadrature point (r: the
@@ -109,7 +114,7 @@ class SourceOperator:
         self.elements = np.nonzero(keep)[0]
         self.x = x[:, self.elements]
         self.dx = dx[self.elements]
-        self.depth = src.depth(scene, *self.x) if self.elements.size else np.zeros(self.dx.shape)
+        self.depth = depth(*self.x) if self.elements.size else np.zeros(self.dx.shape)
         self.phi = np.array([element.lbasis(qb.quadrature[0], i)[0] for i in range(qb.Nbfun)])
         self.dofs = qb.element_dofs[:, self.elements]
         self.N = qb.N
@@ -210,8 +215,9 @@ def _dirichlet_dofs(scene, basis):
     return D, I
 
 
-def discretise(scene, fem_mesh: FemMesh, basis, order: int) -> Discretisation:
-    """Assemble M and K once, build the source operator and split the dofs."""
+def discretise(scene, fem_mesh: FemMesh, basis, order: int, depth=None) -> Discretisation:
+    """Assemble M and K once, build the source operator (``depth``: see :class:`SourceOperator`)
+    and split the dofs."""
     rho_cp = scene.material.rho * scene.material.cp
 
     @BilinearForm
@@ -224,7 +230,7 @@ def discretise(scene, fem_mesh: FemMesh, basis, order: int) -> Discretisation:
 
     K = asm(stiffness, basis).tocsr()
     M = asm(mass, basis).tocsr()
-    source = SourceOperator(scene, fem_mesh.mesh, basis.elem, _SOURCE_ORDER[order])
+    source = SourceOperator(scene, fem_mesh.mesh, basis.elem, _SOURCE_ORDER[order], depth)
     D, I = _dirichlet_dofs(scene, basis)
     return Discretisation(fem_mesh=fem_mesh, basis=basis, M=M, K=K,
                           mass_sums=np.asarray(M.sum(axis=0)).ravel(), source=source, D=D, I=I)
@@ -459,7 +465,7 @@ def _requested_dt(scene, order, dt) -> float:
 
 def solve(scene, *, order: int = 2, level: int = 0, dt: float | None = None,
           probe_points=None, mesh_params=None, fem_mesh=None,
-          linear_solver: str = "auto") -> FemResult:
+          linear_solver: str = "auto", depth=None) -> FemResult:
     """Solve the scene to its last output time; see the module docstring for the method.
 
     order: 1 or 2 (default 2: on the default mesh P2 gives an eq. 10 surface error of 0.12 % at
@@ -468,7 +474,10 @@ def solve(scene, *, order: int = 2, level: int = 0, dt: float | None = None,
     level: mesh level, element sizes x 2**(-level/2).  dt [s] defaults to tau 0.02.
     probe_points: (3, n) or (n, 3) [m], sampled at every output time into ``probe_values``
     (n_times, n).  A prebuilt ``fem_mesh`` (from :func:`reference_fem.mesh.build_mesh`) skips
-    meshing.  ``linear_solver``: "auto", "lu", "cg" or "petsc" (see :mod:`reference_fem.linsolve`)."""
+    meshing.  ``linear_solver``: "auto", "lu", "cg" or "petsc" (see :mod:`reference_fem.linsolve`).
+    ``depth(x, y, z)`` replaces the exact depth along the beam, for a ``fem_mesh`` that is not the
+    scene's body (a diagnostic; the energy audit still compares with the scene's exact absorbed
+    energy)."""
     dt_req = _requested_dt(scene, order, dt)
     t0 = time.perf_counter()
     fm = fem_mesh if fem_mesh is not None else build_mesh(scene, level, mesh_params)
@@ -476,7 +485,7 @@ def solve(scene, *, order: int = 2, level: int = 0, dt: float | None = None,
     t_setup = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    disc = discretise(scene, fm, basis, order)
+    disc = discretise(scene, fm, basis, order, depth)
     P = info = None
     if probe_points is not None:
         P, info = probe_matrix(basis, probe_points)

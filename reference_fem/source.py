@@ -29,6 +29,19 @@ smooth): a piece whose spot does not move is its duration times P_abs once; a mo
 and varies on the scale of w0 along the track), so the energy is exact to round-off wherever the
 spot is far from the body's edges, and to the panels' spectral accuracy where it is not.  Only
 the path's data is shared with the SPH solver, not its quadrature.
+
+The powder layer (``geometry.shape = "powder_layer"``, :mod:`reference_fem.bed`): the beam enters
+the first solid along each vertical line and is absorbed along the solid parts only, so ``depth``
+is the *optical* depth, the solid length (substrate and solid spheres, overlaps once) on the line
+above the point, exact (ray-sphere intersections, union of intervals), and ``entry_height`` the
+top of the first solid from above.  Q = eta alpha P / (pi w^2) exp(-alpha d) exp(-r^2 / w^2) with
+that d (the caustic's w(d) too, as the SPH column depth does).  The absorbed fraction of a beam
+is int G (1 - exp(-alpha L)) over its cross-section, L the column's whole solid length, by the
+polar quadrature of :func:`reference_fem.bed.absorbed_fraction` (every curve where L is not smooth
+found exactly; converged to ~1e-13 on the seven-sphere cluster and on a generated bed).  The FE
+load against it (P2, curved spheres, powder-cluster): -1.9e-3, -2.0e-4 and -4.0e-5 at mesh levels
+-4, -2 and 0 (without curving the spheres -12 % at level -4 and -0.9 % at level 0: a chorded cap
+puts the quadrature points deeper below the exact surface).
 """
 
 from __future__ import annotations
@@ -37,6 +50,8 @@ import math
 
 import numpy as np
 from scipy.special import erf
+
+from . import bed as _bed
 
 _GL_DEPTH = np.polynomial.legendre.leggauss(64)
 _GL_RADIUS = np.polynomial.legendre.leggauss(96)
@@ -74,6 +89,8 @@ def entry_height(scene, x, y):
     """z of the surface where a beam along -z enters the body above (x, y)."""
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
+    if scene.geometry.shape == "powder_layer":
+        return _bed.entry_height(_bed.bed_of(scene), x, y)
     if scene.geometry.shape != "hemisphere":
         return np.zeros(np.broadcast(x, y).shape)
     r = scene.geometry.radius
@@ -82,7 +99,10 @@ def entry_height(scene, x, y):
 
 
 def depth(scene, x, y, z):
-    """Depth below the entry surface along the beam (>= 0 inside the body, clipped at 0)."""
+    """Depth below the entry surface along the beam (>= 0 inside the body, clipped at 0); for the
+    powder layer the optical depth: the solid length on the vertical line above the point."""
+    if scene.geometry.shape == "powder_layer":
+        return _bed.optical_depth(_bed.bed_of(scene), x, y, z)
     return np.maximum(entry_height(scene, x, y) - np.asarray(z, dtype=float), 0.0)
 
 
@@ -143,6 +163,8 @@ def _depth_integral(alpha, d_lo, d_hi, fraction):
 
 def absorbed_fraction(scene, las, xc, yc) -> float:
     """Share of the beam ``las`` centred at (xc, yc) that the body absorbs (before eta)."""
+    if scene.geometry.shape == "powder_layer":
+        return _powder_fraction(scene, las, xc, yc)
     lz = scene.body_size[2]
     xc, yc = float(xc), float(yc)
     if las.radius != "caustic":
@@ -164,6 +186,18 @@ def absorbed_fraction(scene, las, xc, yc) -> float:
             lambda d: _disk_fraction(np.sqrt(np.maximum(r * r - (d - lz) ** 2, 0.0)),
                                      beam_radius(scene, d, las), xc, yc))
     return total
+
+
+def _powder_fraction(scene, las, xc, yc) -> float:
+    """The powder bed's share of the beam (reference_fem.bed.absorbed_fraction): constant radius, or
+    the caustic's w(optical depth) with its largest value over the depths that absorb (to e^-43)."""
+    bed = _bed.bed_of(scene)
+    if las.radius != "caustic":
+        return _bed.absorbed_fraction(bed, las.alpha, xc, yc, las.w0)
+    d_cut = 43.0 / las.alpha
+    w_max = float(np.max(beam_radius(scene, np.array([0.0, d_cut]), las)))
+    return _bed.absorbed_fraction(bed, las.alpha, xc, yc, las.w0,
+                                  radius_fn=lambda d: beam_radius(scene, d, las), w_max=w_max)
 
 
 def absorbed_power(scene, t) -> float:

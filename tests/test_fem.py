@@ -303,7 +303,8 @@ def test_energy_audit_bounds(refinement, order):
 # SPH solver)
 
 SHARED = {"sphpetsc", "sphpetsc.scene", "sphpetsc.errors",      # errors: where SceneError lives
-          "sphpetsc.reference", "sphpetsc.analytic", "sphpetsc.path", "sphpetsc.output"}
+          "sphpetsc.reference", "sphpetsc.analytic", "sphpetsc.path", "sphpetsc.output",
+          "sphpetsc.powder"}                                           # the bed's spheres (data)
 
 
 def _module_level_imports(tree):
