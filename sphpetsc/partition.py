@@ -57,7 +57,12 @@ class Layout:
 
     @property
     def owned(self) -> np.ndarray:
-        """Particle ids of this rank's rows, in row order."""
+        """Indices into the Particles arrays of this rank's rows, in row order."""
+        return self.order[self.rstart:self.rend]
+
+    @property
+    def owned_ids(self) -> np.ndarray:
+        """The global ids of this rank's rows (what output files and merges key on), in row order."""
         return self.order[self.rstart:self.rend]
 
 
