@@ -43,9 +43,12 @@ def compare(scene, *, ts_type, out_dir: Path, fem_order=2, fem_level=0, comm=MPI
     sph = solver.run(scene, ts_type=ts_type, out_dir=out_dir / "sph", write_fields=False,
                      keep_snapshots=True, log=log, comm=comm)
     sph_wall = time.perf_counter() - t0
+    # the FEM is sampled at every SPH particle on rank 0: the comparison asks for the whole body there
+    views, snapshots = sph.merged_views(), sph.merged_snapshots()
     try:
         if comm.rank == 0 and sph.exit_code == 0:
-            write_comparison(scene, sph, sph_wall, out_dir, fem_order, fem_level, log or (lambda *a: None))
+            write_comparison(scene, sph, views, snapshots, sph_wall, out_dir, fem_order, fem_level,
+                             log or (lambda *a: None))
         elif comm.rank == 0:
             (log or print)("[crosscheck] the SPH run stopped early: no comparison written")
     finally:
@@ -105,18 +108,19 @@ def methods_block(scene, sph, sph_wall, fem, fem_wall, fem_order, fem_level, row
     }
 
 
-def write_comparison(scene, sph, sph_wall, out_dir: Path, fem_order, fem_level, log) -> None:
-    """Rank 0: the FEM solve at the particles, the rows, the figures, comparison.json and report.md."""
-    views, dx = sph.views, sph.summary["dx"]
+def write_comparison(scene, sph, views, snapshots, sph_wall, out_dir: Path, fem_order, fem_level, log) -> None:
+    """Rank 0: the FEM solve at the particles, the rows, the figures, comparison.json and report.md
+    (``views``, ``snapshots``: the SPH run's, the whole body in id order)."""
+    dx = sph.summary["dx"]
     fem, fem_wall = solve_fem(scene, views.x, fem_order, fem_level)
-    check_times(fem.times, [t for _, t, _ in sph.snapshots], "the FEM solve")
+    check_times(fem.times, [t for _, t, _ in snapshots], "the FEM solve")
     with_ref = reference.analytic_applies(scene)
     probes = Probes(scene, views.cell, views.depth, dx)
-    rows = rows_by_tau(scene, views, dx, sph.snapshots, fem, with_ref, probes)
+    rows = rows_by_tau(scene, views, dx, snapshots, fem, with_ref, probes)
     result = {"case": scene.name, "scene": scene.to_dict(), "analytic_valid": with_ref,
               "methods": methods_block(scene, sph, sph_wall, fem, fem_wall, fem_order, fem_level, rows, with_ref),
               "by_tau": rows}
-    result["figures"] = compare_figures.make_figures(out_dir, scene, views, dx, sph.snapshots, fem.probe_values,
+    result["figures"] = compare_figures.make_figures(out_dir, scene, views, dx, snapshots, fem.probe_values,
                                                      rows, with_ref, probes)
     output.write_json(out_dir / "comparison.json", result)
     output.atomic(out_dir / "report.md", lambda p: p.write_text(markdown(result)))

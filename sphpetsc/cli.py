@@ -10,6 +10,7 @@ this package: ``python -m crosscheck``.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import tempfile
@@ -20,7 +21,8 @@ from pathlib import Path
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from . import solver
+from . import merge, solver
+from .checkpoint import Restart
 from .cli_args import CROSS_CHECK_COMMANDS, command_line, usage_exit
 from .errors import SceneError
 from .scanpath_files import FORMATS as PATH_FORMATS
@@ -29,8 +31,11 @@ from .scene import builtin_cases, load_scene
 from .stepping import known_ts_types
 
 USAGE = """usage: python -m sphpetsc [run] CASE [--set key=value ...] [--out DIR] [--allow-unstable]
-                          [--force] [--no-fields] [--plots] [--quiet] [PETSc options, e.g. -ts_type beuler]
+                          [--force] [--no-fields] [--plots] [--quiet] [--checkpoint-every TAU]
+                          [PETSc options, e.g. -ts_type beuler]
+       python -m sphpetsc run [CASE] --restart DIR [options]   (continue a run from its checkpoint)
        python -m sphpetsc cases
+       python -m sphpetsc merge DIR      (a run's final-state pieces, DIR/final/, into one DIR/final.npz)
        python -m sphpetsc scan-path CASE [--set key=value ...] --format FORMAT [--beam N] [--out FILE]
                           (write a beam's path as a scan-path file: additivefoam, 3dthesis, adamantine,
                           event_series; to stdout without --out)
@@ -47,7 +52,7 @@ class ArgumentParser(argparse.ArgumentParser):
 
 def run_parser(prog="python -m sphpetsc run"):
     p = ArgumentParser(prog=prog, add_help=False)
-    p.add_argument("case")
+    p.add_argument("case", nargs="?")          # optional with --restart: the checkpoint's
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", type=Path)
     p.add_argument("--allow-unstable", action="store_true")
@@ -55,7 +60,39 @@ def run_parser(prog="python -m sphpetsc run"):
     p.add_argument("--no-fields", action="store_true", help="skip the VTU field files")
     p.add_argument("--plots", action="store_true", help="write PNG figures (matplotlib)")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--checkpoint-every", type=float, metavar="TAU",
+                   help="write a checkpoint at the first step at or after every multiple of TAU (scene tau units)")
+    p.add_argument("--restart", type=Path, metavar="DIR", help="continue the run in DIR from its checkpoint")
     return p
+
+
+def resolve_run(ns, comm) -> tuple:
+    """(case, sets, restart, run options) of a run's command line: with --restart, what the command
+    line does not give comes from the checkpoint (its case, --set values, options and PETSc options)."""
+    every = ns.checkpoint_every
+    if every is not None and not (math.isfinite(every) and every > 0):
+        raise SceneError(f"--checkpoint-every {every:g}: give a positive interval in tau (the unit of run.end_tau)")
+    options = {"no_fields": ns.no_fields, "plots": ns.plots, "allow_unstable": ns.allow_unstable,
+               "force": ns.force}
+    case, sets, restart = ns.case, list(ns.set), None
+    if ns.restart is not None:
+        if ns.out is not None and ns.out.resolve() != ns.restart.resolve():
+            raise SceneError(f"--out {str(ns.out)!r}: a restart writes into its --restart folder")
+        restart = Restart.open(ns.restart, comm)
+        if case is None:
+            case, sets = restart.case, restart.sets + sets
+        for key, value in restart.run_options.items():
+            if key in options:
+                options[key] = options[key] or bool(value)
+        if every is None:
+            every = restart.run_options.get("checkpoint_every")
+        restart.apply_petsc_options()
+    elif case is None:
+        raise SceneError("the following arguments are required: case")
+    if case not in builtin_cases() and Path(case).exists():
+        case = str(Path(case).resolve())       # a restart from elsewhere finds it
+    options["checkpoint_every"] = every
+    return case, sets, restart, options
 
 
 def check_out_dir(path: Path) -> None:
@@ -139,19 +176,49 @@ def cmd_scan_path(args) -> int:
     return 0
 
 
+def cmd_merge(args) -> int:
+    """The pieces of a run's final (or last good) state into DIR/final.npz (merge.py), on rank 0."""
+    p = ArgumentParser(prog="python -m sphpetsc merge", add_help=False)
+    p.add_argument("dir", type=Path)
+    comm, line = MPI.COMM_WORLD, None
+    try:
+        ns = p.parse_args(args)
+        if comm.rank == 0:
+            try:
+                target, arrays = merge.write_merged(ns.dir)
+                n_wall = int(arrays["wall"].sum())
+                line = (f"[sphpetsc] {target}: {arrays['id'].size - n_wall} particles + {n_wall} wall "
+                        "in id order (keys " + ", ".join(arrays) + ")")
+            except SceneError as exc:
+                line = exc
+        line = comm.bcast(line, root=0)
+        if isinstance(line, SceneError):
+            raise line
+    except SceneError as exc:
+        return error(str(exc))
+    if comm.rank == 0:
+        print(line)
+    return 0
+
+
 def cmd_run(args) -> int:
     comm = MPI.COMM_WORLD
     out_dir = None
     try:
         ns = run_parser().parse_args(args)
-        scene = load_scene(ns.case, ns.set)
+        case, sets, restart, opts = resolve_run(ns, comm)
+        scene = load_scene(case, sets)
+        if restart is not None:
+            restart.check(scene, comm)
         ts_type = ts_type_of(scene)
-        out_dir = ns.out or Path("runs") / f"{scene.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        out_dir = ns.restart or ns.out or Path("runs") / f"{scene.name}-{time.strftime('%Y%m%d-%H%M%S')}"
         check_out_dir(out_dir)
         make_out_dir(out_dir, comm)
         log = None if ns.quiet else (lambda *a, **k: print(*a, **k, flush=True))
-        result = solver.run(scene, ts_type=ts_type, out_dir=out_dir, allow_unstable=ns.allow_unstable,
-                            write_fields=not ns.no_fields, plots=ns.plots, force=ns.force, log=log, comm=comm)
+        result = solver.run(scene, ts_type=ts_type, out_dir=out_dir, allow_unstable=opts["allow_unstable"],
+                            write_fields=not opts["no_fields"], plots=opts["plots"], force=opts["force"], log=log,
+                            comm=comm, checkpoint_every=opts["checkpoint_every"], restart=restart,
+                            command={"case": case, "sets": sets, "run_options": opts})
     except SceneError as exc:
         if out_dir is not None and comm.rank == 0:
             remove_if_empty(out_dir)
@@ -162,7 +229,7 @@ def cmd_run(args) -> int:
         lines = [ln.split("] ", 1)[-1].strip() for ln in str(exc).splitlines() if ln.strip()]
         return error(f"PETSc: {lines[-1] if lines else exc}")
     if comm.rank == 0 and not ns.quiet:
-        print(f"[sphpetsc] outputs in {result.out_dir}/ (summary.json, final.npz, fields.pvd, probes.csv)")
+        print(f"[sphpetsc] outputs in {result.out_dir}/ (summary.json, final/ (pieces: python -m sphpetsc merge DIR), fields.pvd, probes.csv)")
     return result.exit_code
 
 
@@ -178,6 +245,8 @@ def main(argv=None, petsc_args=None) -> int:
             return cmd_cases()
         if command == "scan-path":
             return cmd_scan_path(ours[1:])
+        if command == "merge":
+            return cmd_merge(ours[1:])
         if command in CROSS_CHECK_COMMANDS:        # reached only when main() is called in-process
             return error(f"'{command}' is part of the cross-check layer: python -m crosscheck {command} ...")
         return cmd_run(ours[1:] if command == "run" else ours)

@@ -138,7 +138,8 @@ class BeamEntry:
     depth effects (a declared flat top, or the detected surface)."""
     depth: np.ndarray          # (n_local,) depth of each owned cell centre below the entry surface, NaN: unreached
     lateral: np.ndarray        # (n_local, 2) owned cell centres in the beam's lateral frame
-    lateral_all: np.ndarray    # (n_solid, 2) the same for every solid particle (every rank holds them)
+    nodes: tuple               # the distinct lateral cell-centre coordinates of the whole lattice, per axis
+    lateral_all: np.ndarray | None = None   # detected depth only: (n_solid, 2) every solid particle, row order
     reached_all: np.ndarray | None = None   # (n_solid,) detected depth only: the columns are normalised
 
 

@@ -62,6 +62,28 @@ def write_vtu(path, x, point_data) -> None:
     atomic(path, lambda p: meshio.write(str(p), mesh, file_format="vtu"))
 
 
+_VTK_TYPES = {np.dtype(np.float64): "Float64", np.dtype(np.float32): "Float32", np.dtype(np.int64): "Int64",
+              np.dtype(np.int32): "Int32", np.dtype(np.uint8): "UInt8"}
+
+
+def write_pvtu(path, sources, point_arrays, points_type=np.float64) -> None:
+    """The index of a field written as pieces (ParaView's PUnstructuredGrid): ``sources`` the piece
+    files relative to the index's folder, ``point_arrays`` [(name, dtype, components)] as in every
+    piece (write_vtu through meshio)."""
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="PUnstructuredGrid" version="0.1" byte_order="LittleEndian">',
+             '  <PUnstructuredGrid GhostLevel="0">',
+             f'    <PPointData Scalars="{point_arrays[0][0]}">' if point_arrays else "    <PPointData>"]
+    lines += [f'      <PDataArray type="{_VTK_TYPES[np.dtype(dt)]}" Name="{name}"'
+              + (f' NumberOfComponents="{nc}"' if nc > 1 else "") + "/>" for name, dt, nc in point_arrays]
+    lines += ["    </PPointData>", "    <PPoints>",
+              f'      <PDataArray type="{_VTK_TYPES[np.dtype(points_type)]}" Name="Points" NumberOfComponents="3"/>',
+              "    </PPoints>"]
+    lines += [f'    <Piece Source="{src}"/>' for src in sources]
+    lines += ["  </PUnstructuredGrid>", "</VTKFile>", ""]
+    atomic(path, lambda p: p.write_text("\n".join(lines)))
+
+
 def write_pvd(path, entries) -> None:
     """entries: [(time, file name)]: ParaView opens the .pvd as a time series."""
     lines = ['<?xml version="1.0"?>',

@@ -1,9 +1,7 @@
-"""Ordering and ownership: a Morton (Z-order) curve over the solid particles, split into one
-contiguous block of rows per MPI rank, and the halo each rank needs to build its own rows.
-
-The particles never move, so this is done once.  Every rank holds the (cheap) positions of all
-particles, but only its own rows' neighbour lists; the halo is the set of particles within the
-interaction radius of the rank's bounding box.
+"""Ordering and ownership over the whole body held by one process: a Morton (Z-order) curve over
+the solid particles, split into one contiguous block of rows per rank, and the halo a rank needs to
+build its own rows (tests and studies that emulate ranks).  A run builds only each rank's share with
+the same numbering (distribute.py).
 """
 
 from __future__ import annotations
@@ -24,9 +22,10 @@ def _spread_bits(v):
     return v
 
 
-def morton_order(x: np.ndarray, cell_size: float) -> np.ndarray:
-    """Permutation that sorts points along the Z-order curve of cells of side cell_size."""
-    q = np.floor((x - x.min(axis=0)) / cell_size).astype(np.int64)
+def morton_order(cells: np.ndarray, cell_size: float) -> np.ndarray:
+    """Permutation that sorts lattice cell centres along the Z-order curve of the lattice (the
+    order distribute.build_local numbers the rows in)."""
+    q = np.rint((cells - cells.min(axis=0)) / cell_size).astype(np.int64)
     key = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)) | (_spread_bits(q[:, 2]) << np.uint64(2))
     return np.argsort(key, kind="stable")
 
@@ -65,10 +64,19 @@ class Layout:
         """The global ids of this rank's rows (what output files and merges key on), in row order."""
         return self.order[self.rstart:self.rend]
 
+    @property
+    def n_wall_global(self) -> int:
+        return int(np.count_nonzero(self.row_of < 0))
+
+    @property
+    def is_local(self) -> bool:
+        """False: the Particles hold the whole body (distribute.LocalLayout: only this rank's share)."""
+        return False
+
 
 def make_layout(particles, size: int, rank: int) -> Layout:
     n_solid = particles.n_solid
-    order = morton_order(particles.x[:n_solid], particles.dx)
+    order = morton_order(particles.cell[:n_solid], particles.dx)
     bounds = np.linspace(0, n_solid, size + 1).round().astype(np.int64)
     ranges = tuple((int(bounds[r]), int(bounds[r + 1])) for r in range(size))
     row_of = np.full(particles.n, -1, dtype=np.int64)
@@ -78,7 +86,10 @@ def make_layout(particles, size: int, rank: int) -> Layout:
 
 def local_particles(particles, layout: Layout, radius: float) -> np.ndarray:
     """Ids of the owned particles followed by the halo: every other particle (solid or wall)
-    within ``radius`` of the owned particles' bounding box."""
+    within ``radius`` of the owned particles' bounding box.  With a distribute.LocalLayout the
+    particles are already the owned ones and their halo: all of them."""
+    if layout.is_local:
+        return np.arange(particles.n)
     owned = layout.owned
     if owned.size == 0:
         return owned

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
+from .errors import SceneError
 from .stability import gershgorin_local
 
 
@@ -28,6 +29,7 @@ class Operator:
     wall_diag: np.ndarray     # (n_local,) wall coupling of each row, W/K (zero without walls)
     pairs: int                # neighbour pairs seen by this rank's rows
     wall_source: np.ndarray | None = None   # (n_local,) the constant power the held walls put into each row, W
+    ghost_columns: int = 0    # distinct columns of other ranks in these rows: the values a MatMult receives
 
 
 class _Growing:
@@ -89,10 +91,14 @@ def petsc_operator(comm, layout, blocks, heat_capacity: np.ndarray, *, scaled: b
             wall_source[a:b] = block.wall_source
         pairs += block.pairs
         del csr, block, own, off, row
+    if np.iinfo(itype).max < int(diag_ptr.sum()) + int(off_ptr.sum()):
+        raise SceneError(f"particles.per_side: this rank's {n_local} rows store {int(diag_ptr.sum() + off_ptr.sum())} "
+                         f"entries, more than PETSc's {np.dtype(itype).itemsize * 8}-bit indices hold; run on more ranks")
     np.cumsum(diag_ptr, out=diag_ptr)
     np.cumsum(off_ptr, out=off_ptr)
     diag = (diag_ptr, diag_cols.finish(), diag_vals.finish())
     off = (off_ptr, off_cols.finish(), off_vals.finish())
+    ghost_columns = int(np.unique(off[1]).size) if off[1].size else 0
     size = ((n_local, n_global), (n_local, n_global))
     if comm.size == 1:
         mat = PETSc.Mat().createAIJWithArrays(size=size, csr=diag, comm=comm)
@@ -100,4 +106,4 @@ def petsc_operator(comm, layout, blocks, heat_capacity: np.ndarray, *, scaled: b
         mat = PETSc.Mat().createAIJWithArrays(size=size, csr=(diag, off), comm=comm)
     mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
     return Operator(mat=mat, scaled=scaled, gershgorin=gershgorin, wall_diag=wall_diag, pairs=pairs,
-                    wall_source=wall_source)
+                    wall_source=wall_source, ghost_columns=ghost_columns)

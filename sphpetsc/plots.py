@@ -82,8 +82,9 @@ def _centre_history(out_dir, scene, views, dx, history, with_ref):
 
 
 def make_plots(out_dir, scene, views, dx, snapshots, history) -> list:
-    """snapshots: [(tau, t, T)] with T in particle-id order (solid particles); history: the
-    summary's beam_centre_history."""
+    """views: the whole body's (views.gather_views), snapshots: [(tau, t, T)] with T in particle-id
+    order (solid particles): a figure needs the whole field, gathered on rank 0 for it
+    (results.write_results); history: the summary's beam_centre_history."""
     with_ref = reference.analytic_applies(scene)
     files = [_surface_profile(out_dir, scene, views, dx, snapshots, with_ref),
              _depth_profiles(out_dir, scene, views, dx, snapshots, with_ref),

@@ -3,7 +3,9 @@ on particle arrays (what laser powder-bed users look at; the solver wires them i
 
 * ``hot_region``: length, width, depth, volume of {T > threshold} on the particle lattice.  The melt
   pool is the hot region at the liquidus: ``hot_region(x, T, dx, T_liquidus - T_ambient)`` (T is the
-  rise above ambient).  It needs the whole field (rank 0, as the observers see it).
+  rise above ambient).  With ``comm`` each rank passes its own particles only (collective): the
+  lattice neighbours on other ranks are exchanged (``LatticeNeighbours``), the extents reduced, and the
+  result is the same, to the bit, on any number of ranks.
 * ``ProbeInterpolator``: the temperature at arbitrary points, linear moving least squares (corrected
   kernel, exact for linear fields, at the surface too) over the particles of every rank.
 * ``ProbeHistory``: peak temperature, time above a threshold and the cooling rate through it at each
@@ -15,94 +17,170 @@ hold the lattice points inside them), z = 0 at the top surface, z < 0 inside.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from mpi4py import MPI
 from scipy import sparse
 from scipy.spatial import cKDTree
 
 from .kernels import KERNELS, SUPPORT
 
 _ON_LATTICE = 1e-6     # |position - lattice point| / dx allowed (round-off of the builders)
+_DIRECTIONS = tuple((axis, sign) for axis in range(3) for sign in (-1, 1))   # the six lattice neighbours
+
+
+def _reduce(comm, value, op):
+    """value reduced over the ranks (comm None: itself); arrays element by element."""
+    if comm is None:
+        return value
+    if isinstance(value, np.ndarray):
+        out = np.empty_like(value)
+        comm.Allreduce(value, out, op=op)
+        return out
+    return comm.allreduce(value, op=op)
 
 
 # ---------------------------------------------------------------------------------------- lattice
 
-class _Lattice:
-    """Integer lattice indices of the particles and look-up of each one's axis neighbours: a dense
-    grid of ids over the bounding box when it is at most DENSE times the particles (any compact
-    body), else a sorted search of the lattice keys."""
+class LatticeNeighbours:
+    """Integer lattice indices of a rank's particles x (n, 3) and, for each, its six axis neighbours
+    (``_DIRECTIONS``: -x, +x, -y, +y, -z, +z) wherever they are: ``nbr`` (n, 6) indexes the extended
+    array [this rank's n values, then the ghosts] (``extend``), -1 where the lattice point holds no
+    particle.  ``comm`` None: x is the whole body.  Construction and ``extend`` are collective.
 
-    DENSE = 8
+    The lattice origin is the lowest position over all ranks (as if one rank held the body).  A
+    neighbour not held locally is looked up by a rendezvous: every rank sends the lattice keys of its
+    particles with a missing neighbour (its frontier) and the keys it misses to the rank ``key % size``,
+    which answers who holds each; the owners then send those particles' values at each ``extend``, so
+    the exchange is the partition's interfaces (and the curved surfaces), never the body."""
 
-    def __init__(self, x, dx):
-        origin = x.min(axis=0)
+    def __init__(self, x, dx, comm=None):
+        x = np.asarray(x, dtype=float).reshape(-1, 3)
+        n = self.n = x.shape[0]
+        origin = _reduce(comm, x.min(axis=0) if n else np.full(3, np.inf), MPI.MIN)
         f = (x - origin) / dx
-        self.idx = np.rint(f).astype(np.int64)
-        if np.abs(f - self.idx).max() > _ON_LATTICE:
+        idx = np.rint(f).astype(np.int64)
+        offset = _reduce(comm, float(np.abs(f - idx).max()) if n else 0.0, MPI.MAX)
+        if offset > _ON_LATTICE:
             raise ValueError("hot_region: the particles are not on a cubic lattice of spacing dx "
-                             f"(largest offset {np.abs(f - self.idx).max():.3g} dx)")
-        self.shape = self.idx.max(axis=0) + 1
-        self.stride = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
-        self.key = self.idx @ self.stride
-        self.grid = None
-        if int(np.prod(self.shape)) <= self.DENSE * self.key.size + 1000:
-            self.grid = np.full(int(np.prod(self.shape)), -1, dtype=np.int64)
-            self.grid[self.key] = np.arange(self.key.size)
-            shared = np.any(self.grid[self.key] != np.arange(self.key.size))
-        else:
-            self.order = np.argsort(self.key, kind="stable")
-            self.sorted = self.key[self.order]
-            shared = np.any(self.sorted[1:] == self.sorted[:-1])
-        if shared:
+                             f"(largest offset {offset:.3g} dx)")
+        shape = _reduce(comm, idx.max(axis=0) + 1 if n else np.zeros(3, dtype=np.int64), MPI.MAX)
+        stride = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.int64)
+        key = (idx * stride).sum(axis=1)
+        order = np.argsort(key, kind="stable")
+        ordered = key[order]
+        shared = bool(np.any(ordered[1:] == ordered[:-1]))
+        self.nbr = np.full((n, 6), -1, dtype=np.int64)
+        missing = np.zeros((n, 6), dtype=bool)
+        targets = np.zeros((n, 6), dtype=np.int64)
+        for j, (axis, sign) in enumerate(_DIRECTIONS):
+            target = idx[:, axis] + sign
+            inside = (target >= 0) & (target < shape[axis])
+            k = np.where(inside, key + sign * stride[axis], 0)
+            pos = np.clip(np.searchsorted(ordered, k), 0, max(n - 1, 0))
+            found = inside & (ordered[pos] == k) if n else inside
+            self.nbr[found, j] = order[pos[found]]
+            missing[:, j] = inside & ~found
+            targets[:, j] = k
+        self.n_ghost = 0
+        self.send, self.slots = [], []          # per rank: my rows it needs; the ghost slots it fills
+        if comm is not None and comm.size > 1:
+            shared |= self._rendezvous(comm, key, missing, targets)
+        if _reduce(comm, shared, MPI.LOR):
             raise ValueError("hot_region: two particles share a lattice point")
 
-    def neighbour(self, ids, axis, sign):
-        """Id of the lattice neighbour of each particle in ids one cell along +-axis, -1 if none."""
-        target = self.idx[ids, axis] + sign
-        inside = (target >= 0) & (target < self.shape[axis])
-        key = np.where(inside, self.key[ids] + sign * self.stride[axis], 0)
-        if self.grid is not None:
-            return np.where(inside, self.grid[key], -1)
-        pos = np.clip(np.searchsorted(self.sorted, key), 0, self.sorted.size - 1)
-        return np.where(inside & (self.sorted[pos] == key), self.order[pos], -1)
+    def _rendezvous(self, comm, key, missing, targets) -> bool:
+        size = comm.size
+        frontier = np.flatnonzero(missing.any(axis=1))
+        wanted = np.unique(targets[missing])
+        home_f, home_w = key[frontier] % size, wanted % size
+        published = comm.alltoall([(key[frontier[home_f == r]], frontier[home_f == r]) for r in range(size)])
+        queries = comm.alltoall([wanted[home_w == r] for r in range(size)])
+        # at home: who holds each published key
+        pk = np.concatenate([p[0] for p in published])
+        prow = np.concatenate([p[1] for p in published])
+        prank = np.concatenate([np.full(p[0].size, r, dtype=np.int64) for r, p in enumerate(published)])
+        order = np.argsort(pk, kind="stable")
+        pk, prow, prank = pk[order], prow[order], prank[order]
+        shared = bool(np.any(pk[1:] == pk[:-1]))
+        answers = []
+        for q in queries:
+            pos = np.clip(np.searchsorted(pk, q), 0, max(pk.size - 1, 0))
+            hit = (pk[pos] == q) if pk.size else np.zeros(q.size, dtype=bool)
+            answers.append((np.where(hit, prank[pos] if pk.size else -1, -1),
+                            np.where(hit, prow[pos] if pk.size else -1, -1)))
+        answers = comm.alltoall(answers)
+        owner = np.full(wanted.size, -1, dtype=np.int64)
+        row = np.full(wanted.size, -1, dtype=np.int64)
+        for r in range(size):
+            sel = home_w == r
+            owner[sel], row[sel] = answers[r]
+        # ghost slots, grouped by owner; each owner learns which of its rows to send
+        slot = np.full(wanted.size, -1, dtype=np.int64)
+        need, nslot = [], 0
+        for r in range(size):
+            mine = np.flatnonzero(owner == r)
+            slot[mine] = np.arange(nslot, nslot + mine.size)
+            self.slots.append(np.arange(nslot, nslot + mine.size))
+            need.append(row[mine])
+            nslot += mine.size
+        self.n_ghost = nslot
+        self.send = comm.alltoall(need)
+        rows, cols = np.nonzero(missing)
+        at = np.searchsorted(wanted, targets[rows, cols])
+        good = slot[at] >= 0
+        self.nbr[rows[good], cols[good]] = self.n + slot[at[good]]
+        return shared
+
+    def extend(self, values, comm=None) -> np.ndarray:
+        """[values of this rank's particles, then the ghosts' values from their owners] (collective)."""
+        values = np.asarray(values)
+        out = np.empty((self.n + self.n_ghost,) + values.shape[1:], dtype=values.dtype)
+        out[:self.n] = values
+        if comm is not None and comm.size > 1 and self.slots:      # every rank of the rendezvous
+            got = comm.alltoall([values[rows] for rows in self.send])
+            for r, slots in enumerate(self.slots):
+                out[self.n + slots] = got[r]
+        return out
 
 
 # ----------------------------------------------------------------------------- hot region extents
 
-def _crossings(lat, x, T, dx, threshold, hot):
+def _crossings(nbr, x, T, dx, threshold, hot, ids):
     """Points where T crosses the threshold on the lattice edges that leave the hot set, (k, 3).
 
-    Along each lattice axis and sign, from each hot particle p whose neighbour q is not hot:
+    Along each lattice axis and sign, from each hot particle p (ids) whose neighbour q is not hot:
     x_p + f dx e with f = (T_p - thr) / (T_p - T_q) (linear interpolation, f in (0, 1]); a hot
-    particle with no neighbour (the body's edge) gives its cell face, f = 1/2."""
-    ids = np.flatnonzero(hot)
-    points = []
-    for axis in range(3):
-        for sign in (-1, 1):
-            q = lat.neighbour(ids, axis, sign)
-            has = q >= 0
-            cold = has & ~hot[np.where(has, q, 0)]
-            f = np.full(ids.size, np.nan)
-            f[~has] = 0.5
-            tp, tq = T[ids[cold]], T[q[cold]]
-            f[cold] = (tp - threshold) / (tp - tq)
-            keep = np.isfinite(f)
-            pt = x[ids[keep]].copy()
-            pt[:, axis] += sign * f[keep] * dx
-            points.append(pt)
+    particle with no neighbour (the body's edge) gives its cell face, f = 1/2.  T and hot are the
+    extended arrays (LatticeNeighbours.extend)."""
+    points = [np.zeros((0, 3))]
+    for j, (axis, sign) in enumerate(_DIRECTIONS):
+        q = nbr[ids, j]
+        has = q >= 0
+        cold = has & ~hot[np.where(has, q, 0)]
+        f = np.full(ids.size, np.nan)
+        f[~has] = 0.5
+        tp, tq = T[ids[cold]], T[q[cold]]
+        f[cold] = (tp - threshold) / (tp - tq)
+        keep = np.isfinite(f)
+        pt = x[ids[keep]].copy()
+        pt[:, axis] += sign * f[keep] * dx
+        points.append(pt)
     return np.concatenate(points)
 
 
-def _gradient(lat, T, dx):
-    """grad T at every particle: central differences, one-sided at the body's edge, 0 along an axis
-    with no neighbour on either side (exact for a linear field)."""
-    ids = np.arange(T.size)
-    g = np.zeros((T.size, 3))
+def _gradient(nbr, T, n, dx):
+    """grad T at the n particles of this rank: central differences, one-sided at the body's edge, 0
+    along an axis with no neighbour on either side (exact for a linear field).  T extended."""
+    g = np.zeros((n, 3))
+    own = T[:n]
     for axis in range(3):
-        up, down = lat.neighbour(ids, axis, 1), lat.neighbour(ids, axis, -1)
-        t_up = np.where(up >= 0, T[np.maximum(up, 0)], T)
-        t_down = np.where(down >= 0, T[np.maximum(down, 0)], T)
+        down, up = nbr[:, 2 * axis], nbr[:, 2 * axis + 1]
+        t_up = np.where(up >= 0, T[np.maximum(up, 0)], own)
+        t_down = np.where(down >= 0, T[np.maximum(down, 0)], own)
         span = ((up >= 0).astype(float) + (down >= 0)) * dx
-        g[:, axis] = np.divide(t_up - t_down, span, out=np.zeros(T.size), where=span > 0)
+        g[:, axis] = np.divide(t_up - t_down, span, out=np.zeros(n), where=span > 0)
     return g
 
 
@@ -153,20 +231,35 @@ def hot_fraction(s, n):
     return out
 
 
-def _volume_cells(lat, T, dx, threshold):
-    """Hot share of each particle's cell: the linear reconstruction T_i + grad T_i . (x - x_i)
+def _volume_cells(nbr, T, n, dx, threshold):
+    """Hot share of each of this rank's cells: the linear reconstruction T_i + grad T_i . (x - x_i)
     (``_gradient``) cut at the threshold, its hot side's share of the cube (``hot_fraction``)."""
-    g = _gradient(lat, T, dx)
-    return hot_fraction(T - threshold, -g * dx)
+    g = _gradient(nbr, T, n, dx)
+    return hot_fraction(T[:n] - threshold, -g * dx)
 
 
-def hot_region(x, T, dx, threshold, direction=(1.0, 0.0), top=0.0) -> dict:
+def _exact_sum(comm, shares) -> float:
+    """The correctly rounded sum of the shares of every rank (math.fsum: independent of their order
+    and of the partition): the whole cells (share 1) counted, the cut ones gathered."""
+    whole = int(np.count_nonzero(shares == 1.0))
+    cut = shares[(shares != 0.0) & (shares != 1.0)]
+    if comm is None:
+        return math.fsum([float(whole), *cut.tolist()])
+    whole = comm.allreduce(whole)
+    parts = comm.gather(cut, root=0)
+    total = math.fsum([float(whole), *np.concatenate(parts).tolist()]) if comm.rank == 0 else None
+    return comm.bcast(total, root=0)
+
+
+def hot_region(x, T, dx, threshold, direction=(1.0, 0.0), top=0.0, *, comm=None, lattice=None) -> dict:
     """Size of the region T > threshold (the melt pool when threshold is the liquidus rise).
 
-    x (n, 3) the particles (lattice points, spacing dx; the whole body), T (n,) their temperatures.
+    x (n, 3) the particles (lattice points, spacing dx; the whole body, or with ``comm`` this rank's
+    part of it: collective, the same result on every rank), T (n,) their temperatures.
     ``direction`` the beam's horizontal direction of travel (normalised here), ``top`` the height of
-    the top surface.  Returns threshold_K, length_m (along direction), width_m (horizontal, across
-    it), depth_m (below top), volume_m3, particles (how many have T > threshold).
+    the top surface; ``lattice`` a LatticeNeighbours of x to reuse, or a callable returning one
+    (built only once a region is hot).  Returns threshold_K, length_m (along direction), width_m
+    (horizontal, across it), depth_m (below top), volume_m3, particles (how many have T > threshold).
 
     Extents are sub-cell accurate: on every lattice edge that leaves the hot set (along the three
     axes, both ways) the crossing is interpolated linearly between the hot particle and its
@@ -178,10 +271,10 @@ def hot_region(x, T, dx, threshold, direction=(1.0, 0.0), top=0.0) -> dict:
     the measured axis; for a Gaussian ellipsoid O(dx^2), worst over lattice phases with the
     region's smallest half-axis 21 dx (its others 29 and 42 dx): 0.013 dx (length), 0.007 dx (width),
     0.006 dx (depth), 0.018 dx for the length at 30 degrees (tests/test_process_outputs.py).
-    Volume: sum over the cells of their hot share; the share of a cell is that of its cube on the
-    hot side of the linear reconstruction of T at its particle (gradient by central differences,
-    one-sided at the body's edge), computed exactly: exact for any linear field, O(dx^2) otherwise
-    (1.5e-4 relative on that ellipsoid).  An empty region gives zeros."""
+    Volume: sum over the cells of their hot share (math.fsum: the same on any partition); the share
+    of a cell is that of its cube on the hot side of the linear reconstruction of T at its particle
+    (gradient by central differences, one-sided at the body's edge), computed exactly: exact for any
+    linear field, O(dx^2) otherwise (1.5e-4 relative on that ellipsoid).  An empty region gives zeros."""
     x = np.asarray(x, dtype=float).reshape(-1, 3)
     T = np.asarray(T, dtype=float).reshape(-1)
     if T.size != x.shape[0]:
@@ -191,17 +284,27 @@ def hot_region(x, T, dx, threshold, direction=(1.0, 0.0), top=0.0) -> dict:
         raise ValueError(f"hot_region: direction {tuple(direction)} has no horizontal length")
     d = d / np.linalg.norm(d)
     hot = T > threshold
+    count = _reduce(comm, int(hot.sum()), MPI.SUM)
     out = {"threshold_K": float(threshold), "length_m": 0.0, "width_m": 0.0, "depth_m": 0.0,
-           "volume_m3": 0.0, "particles": int(hot.sum())}
-    if not hot.any():
+           "volume_m3": 0.0, "particles": int(count)}
+    if not count:
         return out
-    lat = _Lattice(x, dx)
-    pts = _crossings(lat, x, T, dx, threshold, hot)
-    along = pts[:, :2] @ d
-    across = pts[:, :2] @ np.array([-d[1], d[0]])
-    out.update(length_m=float(along.max() - along.min()), width_m=float(across.max() - across.min()),
-               depth_m=float(top - pts[:, 2].min()),
-               volume_m3=float(_volume_cells(lat, T, dx, threshold).sum() * dx ** 3))
+    lat = lattice() if callable(lattice) else lattice
+    if lat is None:
+        lat = LatticeNeighbours(x, dx, comm)
+    Te = lat.extend(T, comm)
+    pts = _crossings(lat.nbr, x, Te, dx, threshold, Te > threshold, np.flatnonzero(hot))
+    # projections element by element (not a BLAS product): each point's value is then the same
+    # whichever rank and position it has
+    along = pts[:, 0] * d[0] + pts[:, 1] * d[1]
+    across = pts[:, 0] * -d[1] + pts[:, 1] * d[0]
+    inf = np.inf
+    lo = [along.min(), across.min(), pts[:, 2].min()] if pts.size else [inf, inf, inf]
+    hi = [along.max(), across.max()] if pts.size else [-inf, -inf]
+    lo, hi = _reduce(comm, np.array(lo), MPI.MIN), _reduce(comm, np.array(hi), MPI.MAX)
+    volume = _exact_sum(comm, _volume_cells(lat.nbr, Te, T.size, dx, threshold))
+    out.update(length_m=float(hi[0] - lo[0]), width_m=float(hi[1] - lo[1]), depth_m=float(top - lo[2]),
+               volume_m3=float(volume * dx ** 3))
     return out
 
 

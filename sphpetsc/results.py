@@ -1,17 +1,21 @@
 """The summary and the files of a run, the last of its four steps.
 
-summary.json (see the README's outputs table), final.npz (or last_good.npz after a failure), the
-observers' files, and the figures with --plots.  Every file is written under a temporary name and
-renamed when complete (output.py).
+summary.json (see the README's outputs table), the final state as per-rank pieces (final/, or
+last_good/ after a failure: merge.py), the observers' files, and the figures with --plots.  Every
+file is written under a temporary name and renamed when complete (output.py).
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from . import absorption, absorption_spheres, output
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import absorption, absorption_spheres, merge, output
+from .kernels import SUPPORT
 from .plots import make_plots
-from .simulation import gather_rows
+from .views import gather_rows, gather_views
 
 
 def powder_absorbed_energy(scene, t_end) -> float:
@@ -50,14 +54,15 @@ def summarise(sim, marched, observers, t_total) -> dict:
     problem = sim.problem
     summary = {
         "case": scene.name, "source": scene.source, "ranks": sim.comm.size,
-        "particles": sim.particles.n_solid, "wall_particles": sim.particles.n - sim.particles.n_solid,
+        "particles": sim.layout.n_global,
+        "wall_particles": getattr(sim.layout, "n_wall_global", sim.particles.n - sim.particles.n_solid),
         "dx": sim.particles.dx, "h": scene.h, "pairs": sim.comm.allreduce(problem.operator.pairs),
         "steps": st.step, "dt": sim.dt, "dt_stable": sim.bound.dt_stable,
         "dt_stable_gershgorin": sim.bound.dt_gershgorin, "ts_type": sim.ts_type,
         "end_time": st.t, "end_tau": scene.tau_of_time(st.t),
         "effects": [name for name, _ in problem.effects],
         "effects_s": {name: sec for name, sec in problem.effects},
-        "timings_s": timings, "work_estimate": marched.estimate,
+        "timings_s": timings, "distribution": sim.distribution, "work_estimate": marched.estimate,
         "solver": {"nonlinear_iterations": sim.stepper.ts.getSNESIterations(),
                    "linear_iterations": sim.stepper.ts.getKSPIterations(),
                    "step_rejections": sim.stepper.ts.getStepRejections()},
@@ -76,30 +81,44 @@ def summarise(sim, marched, observers, t_total) -> dict:
     return summary
 
 
-def final_arrays(sim, failed: bool) -> dict | None:
-    """The final (or last good) state of every particle, id order, solid then wall (rank 0)."""
-    p, comm, views = sim.particles, sim.comm, sim.views
-    T = sim.stepper.temperature(sim.stepper.last_good if failed else None).getArray(readonly=True).copy()
-    T_all = gather_rows(comm, sim.layout, T, p.n_solid)
-    q = sim.stepper.S.getArray(readonly=True) / p.volume[sim.layout.owned]     # W/m^3, last step
-    q_all = gather_rows(comm, sim.layout, q.copy(), p.n_solid)
-    if comm.rank != 0:
-        return None
-    n_wall = p.n - p.n_solid
-    return dict(x=p.x, T=np.concatenate([T_all, p.wall_temperature[p.n_solid:]]),
-                id=np.arange(p.n), wall=p.wall, depth=np.concatenate([views.depth, np.full(n_wall, np.nan)]),
-                q=np.concatenate([q_all, np.zeros(n_wall)]),
-                surface=np.concatenate([views.surface, np.zeros(n_wall, bool)]),
-                normal=np.concatenate([views.normal, np.zeros((n_wall, 3))]))
+def final_piece(sim, failed: bool) -> dict:
+    """This rank's share of the final (or last good) state (merge.py: its rows, row order, with their
+    global ids, and the wall particles it holds within a kernel support of them, corners included)."""
+    p, views, stepper = sim.particles, sim.views, sim.stepper
+    T = stepper.temperature(stepper.last_good if failed else None).getArray(readonly=True).copy()
+    q = stepper.S.getArray(readonly=True) / p.volume[sim.layout.owned]     # W/m^3, last step
+    walls = np.flatnonzero(p.wall)
+    if walls.size and views.n:
+        reach = math.sqrt(3.0) * (SUPPORT * sim.scene.h + p.dx) * (1 + 1e-9)
+        dist, _ = cKDTree(views.x).query(p.x[walls], distance_upper_bound=reach)
+        walls = walls[np.isfinite(dist)]
+    else:
+        walls = walls[:0]
+    held = p.wall_temperature if p.wall_temperature is not None else np.zeros(p.n)
+    return dict(id=views.ids, x=views.x, T=T, q=np.asarray(q, dtype=float), depth=views.depth,
+                surface=views.surface, normal=views.normal, wall_x=p.x[walls].reshape(-1, 3),
+                wall_T=np.asarray(held[walls], dtype=float))
 
 
-def write_results(out_dir, sim, summary, observers, arrays, snapshots=None, plots=False) -> None:
-    """Rank 0: the files of the run into out_dir."""
+def write_results(out_dir, sim, summary, observers, piece, snapshots=None, plots=False) -> None:
+    """The files of the run into out_dir (collective): every rank its piece of the final state
+    (merge.py), rank 0 the index, the observers' files, the figures and summary.json (last)."""
+    comm, scene = sim.comm, sim.scene
+    st = sim.stepper.state
     failed = "failure" in summary
-    output.write_npz(out_dir / ("last_good.npz" if failed else "final.npz"), **arrays)
+    merge.write_pieces(out_dir, piece, comm, "last_good" if failed else "final",
+                       {"particles": sim.layout.n_global, "time_s": st.t, "step": st.step})
+    figures = None
+    if plots and snapshots and scene.has_laser:
+        # a figure is a format that demands the whole field: the one place a run gathers it to rank 0
+        n, ids = sim.layout.n_global, sim.views.ids
+        figures = (gather_views(comm, sim.views),
+                   [(tau, t, gather_rows(comm, ids, T, n)) for tau, t, T in snapshots])
+    if comm.rank != 0:
+        return
     files = [f for obs in observers for f in obs.finish(out_dir)]
-    if plots and snapshots and sim.scene.has_laser:
+    if figures is not None:
         history = summary.get("beam_centre_history", [])
-        files += make_plots(out_dir, sim.scene, sim.views, sim.particles.dx, snapshots, history)
+        files += make_plots(out_dir, scene, figures[0], sim.particles.dx, figures[1], history)
         summary["plots"] = [f for f in files if f.endswith(".png")]
     output.write_json(out_dir / "summary.json", summary)

@@ -856,6 +856,11 @@ def scene_from_dict(doc: dict, source: str = "") -> Scene:
     return scene
 
 
+# Rows are numbered with PETSc's 32-bit PetscInt; a rank's stored entries (about 80 per row at
+# h_ratio 1.5) must stay below 2^31 as well, which petsc_operator checks per rank.
+MAX_PARTICLES = 2**31 - 1
+
+
 def _check_consistency(scene: Scene) -> None:
     g = scene.geometry
     dx = scene.dx
@@ -863,9 +868,9 @@ def _check_consistency(scene: Scene) -> None:
     if g.size[2] < 0.5 * dx:
         raise SceneError(f"geometry.size: with particles.per_side = {scene.particles.per_side} the body is less than one "
                          f"particle thick (dx = {dx:.3g} m)")
-    if nx * ny * nz > 5_000_000:
+    if nx * ny * nz > MAX_PARTICLES:
         raise SceneError(f"particles.per_side: {scene.particles.per_side} gives {nx * ny * nz} particles, more than the "
-                         "5,000,000 this solver accepts")
+                         f"{MAX_PARTICLES:,} this solver accepts (PETSc's 32-bit indices; each rank holds its share)")
     if g.shape == "hemisphere":
         if 2 * g.radius > min(g.size[0], g.size[1]) * (1 + 1e-9):
             raise SceneError(f"geometry.radius: the hemisphere (diameter {2 * g.radius:.3g} m) does not "

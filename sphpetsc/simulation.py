@@ -1,9 +1,11 @@
 """Set-up, the first of a run's four steps (set-up, march, observers, summary):
-scene -> particles -> partition -> problem (effects, operator) -> stability bound -> time step -> stepper.
+scene -> this rank's particles and their halo, numbered by the global Morton order (distribute.py)
+-> problem (effects, operator) -> stability bound -> time step -> stepper.
 
 ``set_up`` is what every run and the performance benchmark's worker call, so a benchmark times
-exactly the solver's own set-up.  It also gathers, on rank 0, the views of the particles that the
-observers and the outputs need (positions, cells, beam-entry depth, surface flags), in id order.
+exactly the solver's own set-up.  Each rank keeps the views of its own rows that the observers and
+the outputs need (views.py: positions, cells, beam-entry depth, surface flags, global ids); no rank
+holds the whole body.
 """
 
 from __future__ import annotations
@@ -17,24 +19,14 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from .errors import SceneError
-from .geometry import build_particles
+from .distribute import build_local
 from .laser import SPOT_TRAVEL_W0
-from .partition import make_layout
 from .problem import build_problem
 from .material_state import EnthalpyState
 from .stability import stability_bound, with_rate, with_slope
 from .stepping import Stepper, audit_rule, auto_time_step, is_explicit
 from .terms import StateTerm
-
-
-@dataclass
-class RankZeroViews:
-    """Per-particle arrays of the solid particles in id order, on rank 0 only (None elsewhere)."""
-    x: np.ndarray          # (n_solid, 3)
-    cell: np.ndarray       # (n_solid, 3) undisturbed lattice cell centres
-    depth: np.ndarray      # (n_solid,) beam-entry depth, NaN where the beam does not reach
-    surface: np.ndarray    # (n_solid,) Marrone surface flag (False without detection)
-    normal: np.ndarray     # (n_solid, 3)
+from .views import LocalViews, local_views
 
 
 @dataclass
@@ -51,24 +43,14 @@ class Simulation:
     stepper: Stepper
     wall_temperature: float      # the lowest held wall temperature (0 without walls), K
     timings: dict                # set-up phases, s (max over ranks)
-    views: RankZeroViews | None
+    distribution: dict           # rows, halo and ghost values per rank (distribution_summary)
+    views: LocalViews            # this rank's rows: positions, cells, depth, surface flags, global ids
 
     def stored_energy(self, T: PETSc.Vec) -> float:
         """sum m c T over the body [J] (all ranks); for a temperature-dependent material the state
         is h and the capacity m: sum m h."""
         return self.comm.allreduce(float(np.dot(self.heat_capacity.getArray(readonly=True),
                                                 T.getArray(readonly=True))))
-
-
-def gather_rows(comm, layout, local: np.ndarray, n_total: int, fill=0.0):
-    """Gather per-row arrays (owned particles, row order) to rank 0 in particle-id order."""
-    parts = comm.gather((layout.owned, local), root=0)
-    if comm.rank != 0:
-        return None
-    out = np.full((n_total,) + local.shape[1:], fill, dtype=local.dtype)
-    for ids, vals in parts:
-        out[ids] = vals
-    return out
 
 
 def state_term_rate(problem, heat_capacity, comm) -> float:
@@ -142,19 +124,19 @@ def make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, *, progress=N
                    should_stop=should_stop, state_map=state_map)
 
 
-def rank_zero_views(comm, particles, layout, problem) -> RankZeroViews | None:
-    n_solid, n_local = particles.n_solid, layout.n_local
-    entry, found = problem.get("entry"), problem.get("surface")
-    depth = entry.depth if entry is not None else np.full(n_local, np.nan)
-    flags = found.flag_rows if found is not None else np.zeros(n_local, dtype=bool)
-    normals = found.normal_rows if found is not None else np.zeros((n_local, 3))
-    depth_all = gather_rows(comm, layout, depth, n_solid, fill=np.nan)
-    flag_all = gather_rows(comm, layout, flags, n_solid, fill=False)
-    normal_all = gather_rows(comm, layout, normals, n_solid)
-    if comm.rank != 0:
-        return None
-    return RankZeroViews(x=particles.x[:n_solid], cell=particles.cell[:n_solid], depth=depth_all,
-                         surface=flag_all, normal=normal_all)
+def distribution_summary(comm, particles, layout, operator) -> dict:
+    """How the body is split: rows per rank, the halo each rank holds (solid particles of other
+    ranks within the support of its rows) and the values a MatMult receives (8 bytes per distinct
+    column of other ranks), min and max over the ranks."""
+    halo = particles.n_solid - layout.n_local
+    mine = np.array([layout.n_local, halo, operator.ghost_columns], dtype=np.int64)
+    lo, hi = np.empty_like(mine), np.empty_like(mine)
+    comm.Allreduce(mine, lo, op=MPI.MIN)
+    comm.Allreduce(mine, hi, op=MPI.MAX)
+    frac = comm.allreduce(halo / max(1, layout.n_local), op=MPI.MAX)
+    return {"rows_min": int(lo[0]), "rows_max": int(hi[0]), "halo_max": int(hi[1]), "halo_over_rows_max": frac,
+            "received_bytes_per_matmult_max": 8 * int(hi[2]),
+            "received_bytes_per_matmult_total": 8 * comm.allreduce(int(operator.ghost_columns))}
 
 
 def set_up(scene, *, ts_type, comm, allow_unstable=False, progress=None, should_stop=None) -> Simulation:
@@ -164,10 +146,9 @@ def set_up(scene, *, ts_type, comm, allow_unstable=False, progress=None, should_
     def lap():
         clock.append(time.perf_counter())
         return clock[-1] - clock[-2]
-    particles = build_particles(scene)
+    particles, layout = build_local(scene, comm)
     t_particles = lap()
-    layout = make_layout(particles, comm.size, comm.rank)
-    t_partition = lap()
+    t_partition = 0.0        # the ownership is found while the particles are built
     # a temperature-dependent material's state is the enthalpy h: its "capacity" is the mass
     capacity = particles.rho * particles.volume if scene.material.nonlinear else particles.heat_capacity
     problem = build_problem(scene, particles, layout, comm, scaled_operator=is_explicit(ts_type),
@@ -188,13 +169,14 @@ def set_up(scene, *, ts_type, comm, allow_unstable=False, progress=None, should_
     dt = time_step(scene, ts_type, bound, allow_unstable)
     stepper = make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, progress=progress,
                            should_stop=should_stop, state_map=state_map)
-    views = rank_zero_views(comm, particles, layout, problem)
+    views = local_views(particles, layout, problem)
     local = {"particles": t_particles, "partition": t_partition, "problem": t_problem,
              "stability_bound": t_bound, "stepper": lap()}
     timings = {k: comm.allreduce(v, op=MPI.MAX) for k, v in local.items()}
+    distribution = distribution_summary(comm, particles, layout, problem.operator)
     timings["setup"] = sum(timings.values())
     walls = problem.get("walls")
     return Simulation(scene=scene, comm=comm, particles=particles, layout=layout, problem=problem,
                       heat_capacity=heat_capacity, bound=bound, ts_type=stepper.ts.getType(), dt=dt,
                       stepper=stepper, wall_temperature=min(walls.temperatures, default=0.0) if walls else 0.0,
-                      timings=timings, views=views)
+                      timings=timings, distribution=distribution, views=views)

@@ -123,7 +123,13 @@ class Stepper:
         self.should_stop = should_stop         # callable: stop after this step (e.g. SIGTERM)
         self.state = StepState()
         self.failure = None
+        self.interrupted = False               # should_stop was seen (on any rank) after a step
         self.monitors = []                     # callables (t, T of the owned rows) after every step, all ranks
+        self.after_step = None                 # callable(stepper) after the monitors (checkpoints), all ranks
+        self.last_good = None                  # the state before the step being taken (a Vec), and
+        self._good = None                      # its bookkeeping (``snapshot``)
+        self._segment_end = None               # the t_out of an advance_to left unfinished (max_steps, a stop)
+        self._counts_offset = {}               # solver counts of the run before a restart
         self.S = mat.createVecLeft()          # step-averaged source, W
         self.q = self.S.duplicate()           # S / M, K/s (explicit form)
         self.Minv = self.M.copy()
@@ -318,6 +324,9 @@ class Stepper:
 
     # -- hooks ---------------------------------------------------------------------------
     def _prestep(self, ts):
+        # the last good state: the one this step starts from (a guard stop or a failed step falls back to it)
+        ts.getSolution().copy(self.last_good)
+        self._good = self.snapshot()
         if not self._static_source:
             t = ts.getTime()
             self._set_source(t, t + ts.getTimeStep())
@@ -341,8 +350,16 @@ class Stepper:
                 monitor(t_new, T)
         if self.progress is not None:
             self.progress(st)
-        if self.should_stop is not None and self.should_stop():
-            ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
+        if self.after_step is not None:
+            self.after_step(self)
+        if self.should_stop is not None:
+            stop = bool(self.should_stop())
+            if self.comm.size > 1:              # a signal reaches the ranks at different steps: agree
+                stop = self.comm.allreduce(int(stop)) > 0
+            if stop:
+                self.interrupted = True
+                if ts.getConvergedReason() == PETSc.TS.ConvergedReason.CONVERGED_ITERATING:
+                    ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)   # (not over a reached t_out)
 
     def _guard(self, u):
         tmax = u.norm(PETSc.NormType.INFINITY)
@@ -361,15 +378,73 @@ class Stepper:
         self.u = u
         self.state._previous = self._powers(0.0, u)
         self.last_good = u.copy()
+        self._good = self.snapshot()
+
+    # -- the state a checkpoint holds (checkpoint.py) ----------------------------------------
+    def snapshot(self) -> dict:
+        """Everything but the state vector that the next step depends on, as plain data: the clock,
+        the step count, the energy bookkeeping, the TS's next time step and the unfinished segment.
+        TS history (bdf's previous states, an FSAL stage) is not in it: ``resume`` restarts it."""
+        st = self.state
+        return {"step": st.step, "t": st.t, "deposited_J": st.deposited_J, "boundary_J": st.boundary_J,
+                "terms_J": dict(st.terms_J), "source_power": st.source_power, "previous": dict(st._previous),
+                "ts_time_step": self.ts.getTimeStep(), "segment_end": self._segment_end,
+                "ts_type": self.ts_type, "dt": self.dt, "counts": self.solver_counts()}
+
+    def last_good_snapshot(self) -> tuple:
+        """(Vec, snapshot) of the last good state: the one the last step started from."""
+        return self.last_good, self._good
+
+    def mark_good(self):
+        """The current state is good (a stop between steps): make it the last good one."""
+        self.u.copy(self.last_good)
+        self._good = self.snapshot()
+
+    def resume(self, u: PETSc.Vec, snap: dict, same_steps: bool):
+        """Continue from a checkpoint: u holds its state, ``snap`` its ``snapshot``.  ``same_steps``
+        (same scheme and dt): the TS's next step and the unfinished segment are restored, so the steps
+        that follow are those of the uninterrupted run; otherwise the run continues from the scene's
+        dt.  The TS history is restarted (TSRestartStep: bdf starts again as at t = 0, rk recomputes
+        its first stage), a fresh TS having none."""
+        self.start(u)
+        st, ts = self.state, self.ts
+        st.step, st.t = int(snap["step"]), float(snap["t"])
+        st.deposited_J, st.boundary_J = float(snap["deposited_J"]), float(snap["boundary_J"])
+        st.terms_J = {k: float(v) for k, v in snap["terms_J"].items()}
+        st.source_power = float(snap["source_power"])
+        st._previous = {k: float(v) for k, v in snap["previous"].items()}
+        self._counts_offset = dict(snap.get("counts", {}))
+        ts.setTime(st.t)
+        ts.setStepNumber(st.step)
+        if same_steps:
+            ts.setTimeStep(float(snap["ts_time_step"]))
+            self._segment_end = snap["segment_end"]
+        ts.restartStep()
+        self._good = self.snapshot()
+
+    def solver_counts(self) -> dict:
+        """The TS's iteration counts over the whole run (a restarted run adds those before it)."""
+        ts, off = self.ts, self._counts_offset
+        return {"nonlinear_iterations": off.get("nonlinear_iterations", 0) + ts.getSNESIterations(),
+                "linear_iterations": off.get("linear_iterations", 0) + ts.getKSPIterations(),
+                "step_rejections": off.get("step_rejections", 0) + ts.getStepRejections()}
 
     def advance_to(self, t_out: float, max_steps: int | None = None) -> bool:
         """Step until t_out (MATCHSTEP shortens the last step), or for at most ``max_steps`` steps;
-        True when t_out was reached.  Raises RunFailure on a guard or a failed step."""
+        True when t_out was reached.  Raises RunFailure on a guard or a failed step.  A call that
+        continues an unfinished one (same t_out, after max_steps or a stop) goes on with the TS as it
+        was, so the steps are those of one uninterrupted call."""
         ts = self.ts
+        continuing = self._segment_end == t_out
         if t_out - self.state.t <= 1e-12 * max(t_out, 1e-300):
+            if continuing:   # a max_steps stop on the step that reached t_out (to round-off): no sliver step
+                self.ts.setTime(t_out)
+                self.state.t = t_out
+                self._segment_end = None
             return True
-        self.last_good = self.u.copy()
-        ts.setTimeStep(self.dt)     # adaptive schemes restart each segment from the scene's dt
+        if not continuing:
+            ts.setTimeStep(self.dt)     # adaptive schemes restart each segment from the scene's dt
+            self._segment_end = t_out
         ts.setMaxTime(t_out)
         ts.setMaxSteps(MAX_STEPS if max_steps is None else min(MAX_STEPS, ts.getStepNumber() + max_steps))
         ts.solve(self.u)
@@ -385,6 +460,7 @@ class Stepper:
         # Snap the clock to the output time so round-off does not leave a sliver step behind.
         ts.setTime(t_out)
         self.state.t = t_out
+        self._segment_end = None
         return True
 
 

@@ -4,7 +4,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,7 +36,10 @@ def run_cli(args, ranks=1, module="sphpetsc", timeout=600, check=None):
 
 
 def read_run(out):
+    """A run folder's summary and its final (or last good) state merged from the pieces, as final.npz
+    (sphpetsc.merge.read_final)."""
+    from sphpetsc.merge import read_final
+
     out = Path(out)
     summary = json.loads((out / "summary.json").read_text())
-    final = dict(np.load(out / "final.npz"))
-    return summary, final
+    return summary, read_final(out)

@@ -9,13 +9,13 @@ once, whichever test asks first.
 """
 import json
 
-import meshio
 import numpy as np
 import pytest
 
 from conftest import read_run, run_cli
 
 from reference_fem import solve as fem_solve
+from sphpetsc.merge import read_fields
 from sphpetsc.scene import load_scene
 
 # Everything the errors below depend on, pinned (scene defaults may change).
@@ -177,7 +177,7 @@ def hemisphere(runs):
         for k, tau in enumerate(fem.taus):
             if round(tau, 9) not in HEMI_TAUS:
                 continue
-            T = meshio.read(run_dir / f"fields_{k:04d}.vtu").point_data["T"][solid]
+            T = read_fields(run_dir, k)["T"]            # the solid particles, id order
             T_fem = fem.probe_values[k]
             rows[round(tau, 9)] = (100 * (T[top] - T_fem[top]) / T_fem[top],
                                    100 * np.mean(np.abs(T[surf] - T_fem[surf]) / np.abs(T_fem[surf])))

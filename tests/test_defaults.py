@@ -55,5 +55,5 @@ def test_a_short_run_writes_at_its_end(tmp_path):
     s, f = read_run(out)
     assert s["end_tau"] == pytest.approx(0.05) and s["steps"] == 25
     assert [h["tau"] for h in s["beam_centre_history"]] == [0.05]
-    assert (out / "fields_0000.vtu").exists() and (out / "fields.pvd").exists()
+    assert (out / "fields" / "fields_0000.pvtu").exists() and (out / "fields.pvd").exists()
     assert np.isfinite(f["T"]).all()

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, read_run, run_cli
+from sphpetsc.merge import read_final
 
 TINY = ["--set", "particles.per_side=9", "--no-fields", "--quiet"]
 
@@ -27,8 +28,8 @@ def test_unstable_dt_refused_then_caught_by_the_guard(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert "bound" in summary["failure"]["cause"] or "non-finite" in summary["failure"]["cause"]
     assert summary["failure"]["step"] > 0
-    assert (out / "last_good.npz").exists() and not (out / "final.npz").exists()
-    T = np.load(out / "last_good.npz")["T"]
+    assert (out / "last_good" / "index.json").exists() and not (out / "final").exists()
+    T = read_final(out, "last_good")["T"]
     assert np.isfinite(T).all()
 
 
@@ -48,7 +49,7 @@ def test_sigterm_leaves_only_complete_files(tmp_path):
     assert proc.returncode == 3
     assert "interrupted" in (stdout + stderr)
     assert not list(out.glob(".*tmp*"))
-    assert not (out / "final.npz").exists()
+    assert not (out / "final").exists()
     summary = json.loads((out / "summary.json").read_text())      # complete, parseable
     assert summary["failure"]["cause"] == "interrupted"
     assert summary["end_tau"] < 40

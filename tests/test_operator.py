@@ -4,6 +4,7 @@ import sys
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from scipy.spatial.distance import cdist
 
 from sphpetsc.conduction import assemble_rows
@@ -121,14 +122,42 @@ def test_petsc_operator_equals_scipy_rows(case, ranks):
 
 
 @pytest.mark.parametrize("h_ratio", [1.5, 2.5])
-def test_pair_chunks_bounded_by_pairs_not_rows(h_ratio):
+def test_pair_chunks_bounded_by_pairs_not_rows(h_ratio, monkeypatch):
     """A chunk holds about the requested number of pairs whatever the kernel width (the wide
     kernel's temporaries once made the hemisphere's set-up peak at 1.7 GB for 74k particles)."""
+    from sphpetsc import neighbours
     from sphpetsc.neighbours import pair_chunks
     s = load_scene("neumann-cuboid", ["particles.per_side=31", f"sph.h_ratio={h_ratio}"])
     p = build_particles(s)
     target = 300_000
-    sizes = [i.size for _, _, i, _, _ in pair_chunks(p.x, p.n, 2 * s.h, pairs=target)]
+    with monkeypatch.context() as m:
+        m.setattr(neighbours, "CHUNKS_PER_RANK", 1)
+        sizes = [i.size for _, _, i, _, _ in pair_chunks(p.x, p.n, 2 * s.h, pairs=target)]
     assert len(sizes) > 3
     assert max(sizes) <= target
     assert np.median(sizes) >= 0.5 * target
+    # and at most 1/CHUNKS_PER_RANK of the rows' pairs (then memory per rank falls as 1/P)
+    whole = [i.size for _, _, i, _, _ in pair_chunks(p.x, p.n, 2 * s.h, pairs=10 ** 9)]
+    share = max(neighbours.MIN_PAIRS_PER_CHUNK, sum(whole) // neighbours.CHUNKS_PER_RANK)
+    assert max(whole) <= 1.25 * share and np.median(whole) >= 0.5 * share   # (a chunk has at least 256 rows)
+
+
+def test_pairs_strictly_inside_the_support(monkeypatch):
+    """At h_ratio 1.5 the lattice puts neighbours at exactly 2h, whose weights are round-off: none is
+    stored (11.5 % of the entries at 21 per side), the operator stays symmetric with zero row sums."""
+    import sphpetsc.neighbours as neighbours
+    s = load_scene("neumann-cuboid", ["particles.per_side=12", "sph.h_ratio=1.5", "sph.surface_treatment='none'",
+                                      "sph.laplacian='standard'"])
+    p = build_particles(s)
+    lay = make_layout(p, 1, 0)
+    ids = local_particles(p, lay, 2 * s.h)
+    L = assemble_rows(p, lay, ids, h=s.h).matrix
+    off = L - sp.diags(L.diagonal())
+    off.eliminate_zeros()
+    assert abs(off).data.min() > 1e-9 * abs(off).data.max()      # no round-off entries (~1e-17 at 2h)
+    assert abs(L - L.T).max() <= 1e-14 * abs(L).max()
+    assert abs(np.asarray(L.sum(axis=1))).max() <= 1e-12 * abs(L).max()
+    monkeypatch.setattr(neighbours, "SUPPORT_EDGE", 0.0)
+    full = assemble_rows(p, lay, ids, h=s.h).matrix
+    assert full.nnz > 1.08 * L.nnz            # the edge pairs are there to drop (9.2 % at 12 per side)
+    assert abs(full - L).max() < 1e-30 * abs(L).max()

@@ -19,7 +19,7 @@ def test_neumann_energy_audit_500_steps(tmp_path):
     assert e["deposited_vs_absorbed"] < 1e-10
     assert e["boundary_J"] == 0.0
     assert summary["effects"] == ["conduction+mirror+fourth_order", "depth_plane", "laser_static"]
-    for name in ("fields.pvd", "probes.csv", "fields_0000.vtu"):
+    for name in ("fields.pvd", "probes.csv", "fields/fields_0000.pvtu", "fields/fields_0000/piece_0000.vtu"):
         assert (out / name).exists()
 
 

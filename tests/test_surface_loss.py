@@ -24,6 +24,7 @@ from sphpetsc.effects import BuildContext
 from sphpetsc.effects.surface_detection import SurfaceDetection
 from sphpetsc.effects.surface_loss import SIGMA, SurfaceExchange, SurfaceLoss
 from sphpetsc.geometry import base_top, build_particles
+from sphpetsc.merge import read_final
 from sphpetsc.partition import local_particles, make_layout
 from sphpetsc.scene import load_scene
 
@@ -317,7 +318,7 @@ def test_max_temperature_stops_the_run(tmp_path):
     assert s["failure"]["step"] > 1
     # the term refuses the first state above the bound it is handed: the last good one, reached by a
     # step taken from below it (so with the limit holding)
-    assert 320.0 < 300.0 + np.nanmax(np.load(out / "last_good.npz")["T"]) < 321.0
+    assert 320.0 < 300.0 + np.nanmax(read_final(out, "last_good")["T"]) < 321.0
 
 
 # ---------------------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from reference_fem import solve as fem_solve
+from sphpetsc.merge import read_final
 from sphpetsc.scene import load_scene
 
 from ..common import ROOT, record, run_command
@@ -43,7 +44,7 @@ def sph_run(case, overrides):
         if proc.returncode:
             raise RuntimeError(proc.stderr[-2000:])
         summary = json.loads((Path(tmp) / "summary.json").read_text())
-        final = np.load(Path(tmp) / "final.npz")
+        final = read_final(tmp)
         scene = load_scene(case, overrides)
         cx, cy = scene.path.centre(summary["end_time"])
         solid = ~final["wall"]

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sphpetsc.merge import read_final
 from sphpetsc.probes import column_at
 
 from ..common import MPIEXEC, RESULTS, ROOT, record
@@ -31,7 +32,7 @@ def _run(case, overrides, ranks):
         if proc.returncode:
             raise RuntimeError(proc.stderr)
         summary = json.loads((Path(tmp) / "summary.json").read_text())
-        f = np.load(Path(tmp) / "final.npz")
+        f = read_final(tmp)
         sol = ~f["wall"]
         x, d, T = f["x"][sol], f["depth"][sol], f["T"][sol]
         dx = summary["dx"]

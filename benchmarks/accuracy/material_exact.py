@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from sphpetsc import stefan
+from sphpetsc.merge import read_final
 
 from ..common import ROOT, record
 
@@ -102,7 +103,7 @@ def run(args, out: Path):
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
     summary = json.loads((out / "summary.json").read_text())
-    return summary, dict(np.load(out / "final.npz"))
+    return summary, read_final(out)
 
 
 def kirchhoff(per_side, tmp: Path) -> dict:

@@ -54,6 +54,7 @@ from reference_fem.lattice import cell_depth, cell_mesh
 from reference_fem.source import entry_height
 from sphpetsc import reference
 from sphpetsc.geometry import base_top, build_particles
+from sphpetsc.merge import read_final
 from sphpetsc.probes import column_at, surface_layer
 from sphpetsc.scene import load_scene
 
@@ -86,9 +87,9 @@ def _compare(side, label, overrides, level, ranks):
     over = [f"particles.per_side={side}", *overrides]
 
     def sph_field(out):
-        with np.load(out / "sph" / "final.npz") as f:
-            solid = ~f["wall"]
-            return {"x": f["x"][solid], "T": f["T"][solid], "depth": f["depth"][solid]}
+        f = read_final(out / "sph")
+        solid = ~f["wall"]
+        return {"x": f["x"][solid], "T": f["T"][solid], "depth": f["depth"][solid]}
     c, wall, field = run_compare(CASE, over, ["--level", str(level)], ranks, read=sph_field)
     last = c["by_tau"][-1]
     print(f"  {side}/side, {label}: centre {last['centre_sph']:.2f} vs {last['centre_fem']:.2f} K "
@@ -227,9 +228,9 @@ def _sph(case, overrides, ranks, petsc=(), field=False):
         summary = json.loads((Path(tmp) / "summary.json").read_text())
         out = None
         if field:
-            with np.load(Path(tmp) / "final.npz") as f:
-                solid = ~f["wall"]
-                out = {"x": f["x"][solid], "T": f["T"][solid], "depth": f["depth"][solid]}
+            f = read_final(tmp)
+            solid = ~f["wall"]
+            out = {"x": f["x"][solid], "T": f["T"][solid], "depth": f["depth"][solid]}
     return summary, out
 
 

@@ -103,7 +103,7 @@ class PySPHConduction:
         n_solid = particles.n_solid
         self.n_solid, self.n_wall = n_solid, particles.n - n_solid
         q_id = np.zeros(n_solid)
-        q_id[layout.order] = q_rows                    # row order -> particle id order
+        q_id[layout.owned] = q_rows                    # row order -> particle index (1 rank)
         m = particles.rho * particles.volume
 
         def arr(name, sl, **extra):
@@ -161,7 +161,7 @@ class PySPHConduction:
         self.steps += n
 
     def temperatures_rows(self) -> np.ndarray:
-        return np.asarray(self.solid.T)[self.layout.order]
+        return np.asarray(self.solid.T)[self.layout.owned]
 
     def describe(self) -> dict:
         return {"pysph_version": getattr(pysph, "__version__", "?"),

@@ -396,7 +396,7 @@ class Worker:
             if self.case.csr is None:
                 raise RuntimeError("lexmult needs the scipy copy (1 rank, no --no-scipy)")
             p = self.case.particles
-            cell = p.cell[self.case.layout.order]
+            cell = p.cell[self.case.layout.owned]
             k = np.rint((cell - cell.min(axis=0)) / p.dx).astype(np.int64)
             perm = np.lexsort((k[:, 2], k[:, 1], k[:, 0]))
             B = self.case.csr[perm][:, perm].tocsr()

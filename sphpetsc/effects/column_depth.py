@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..gathers import gather_owned, lattice_nodes
 from ..laser import BeamEntry
 from .base import Effect
 
@@ -42,8 +43,10 @@ class ColumnDepth(Effect):
         return ("entry",)
 
     def build(self, ctx):
-        parts = ctx.particles
-        cell = parts.cell[:parts.n_solid]
-        depth = column_optical_depth(cell, parts.dx)
-        return {"entry": BeamEntry(depth=depth[ctx.owned], lateral=cell[ctx.owned, :2].copy(),
-                                   lateral_all=cell[:, :2])}
+        parts, lay = ctx.particles, ctx.layout
+        # a column crosses the ranks: its depths are counted over the whole bed's cells (gathered,
+        # 24 bytes per cell; the powder layer is built whole on every rank anyway, distribute.py)
+        cell = parts.cell[ctx.owned]
+        depth = column_optical_depth(gather_owned(ctx.comm, lay, cell), parts.dx)[lay.rstart:lay.rend]
+        nodes = tuple(lattice_nodes(cell[:, a], parts.dx, ctx.comm) for a in (0, 1))
+        return {"entry": BeamEntry(depth=depth, lateral=cell[:, :2].copy(), nodes=nodes)}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..conduction import row_blocks
-from ..geometry import LatticeOccupancy, free_planes
+from ..geometry import LatticeOccupancy, free_planes, lattice_origin
 from ..kernels import SUPPORT
 from ..treatments import MirrorPlanes, NoTreatment, TangentPlanes
 from .base import Effect
@@ -35,7 +35,8 @@ class Conduction(Effect):
             # (material_state.py); held walls hold u(T0 + T_wall)
             conductivity = np.ones(parts.n)
             wall_values = np.where(parts.wall, s.material.model.kirchhoff(s.material.T0 + parts.wall_temperature), 0.0)
-        occupancy = LatticeOccupancy(parts.cell, parts.dx) if s.sph.gap_pairs == "cut" else None
+        occupancy = (LatticeOccupancy(parts.cell, parts.dx, origin=lattice_origin(s)) if s.sph.gap_pairs == "cut"
+                     else None)
         rows = row_blocks(parts, ctx.layout, ctx.local_ids, h=s.h, kernel=s.sph.kernel,
                           mean=s.sph.conductivity_mean, laplacian=s.sph.laplacian,
                           treatment=self.treatment(ctx), conductivity=conductivity, wall_values=wall_values,
@@ -49,6 +50,6 @@ class Conduction(Effect):
             return MirrorPlanes(tuple(free_planes(s)))
         if s.sph.surface_treatment == "corrected":
             found = ctx["surface"]
-            return TangentPlanes.at_nearest(parts.x[ctx.local_ids], parts.x[found.ids], found.normals,
+            return TangentPlanes.at_nearest(parts.x[ctx.local_ids], found.x, found.normals,
                                             parts.dx, SUPPORT * s.h)
         return NoTreatment()

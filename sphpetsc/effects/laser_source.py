@@ -32,10 +32,9 @@ class LaserSource(Effect):
         s, entry, dx = ctx.scene, ctx["entry"], ctx.particles.dx
         nodes = None
         if s.laser.deposition == "point":
-            # the distinct lateral cell-centre coordinates of the whole lattice, per axis
-            nodes = tuple(np.unique(np.round(entry.lateral_all[:, a] / dx, 6)) * dx for a in (0, 1))
+            nodes = entry.nodes
         deposition = Deposition(lateral=entry.lateral, depth=entry.depth, dx=dx, nodes=nodes)
         if entry.reached_all is not None:       # a detected depth: normalise each beam column
             deposition = column_deposition(deposition, entry.lateral_all, entry.reached_all, ctx.comm,
-                                           ctx.owned)
+                                           ctx.layout.owned_ids)
         return {"term:laser": BeamSource(deposition, Beam.all_from_scene(s), s.end_time)}

@@ -3,6 +3,7 @@ the top particle layer (SPEC 5.5), so the top layer is at depth dx/2."""
 
 from __future__ import annotations
 
+from ..gathers import lattice_nodes
 from ..laser import BeamEntry
 from .base import Effect
 
@@ -21,5 +22,5 @@ class PlaneDepth(Effect):
     def build(self, ctx):
         parts = ctx.particles
         cell = parts.cell[ctx.owned]
-        return {"entry": BeamEntry(depth=-cell[:, 2], lateral=cell[:, :2].copy(),
-                                   lateral_all=parts.cell[:parts.n_solid, :2])}
+        nodes = tuple(lattice_nodes(cell[:, a], parts.dx, ctx.comm) for a in (0, 1))
+        return {"entry": BeamEntry(depth=-cell[:, 2], lateral=cell[:, :2].copy(), nodes=nodes)}

@@ -14,9 +14,11 @@ from .base import REGISTERED, Effect
 
 @dataclass(frozen=True, eq=False)
 class SurfaceSet:
-    """The detected free-surface particles: all of them on every rank (id order, so the result does
-    not depend on the rank count), and this rank's rows' flags and normals."""
-    ids: np.ndarray            # (n_surface,) particle ids
+    """The detected free-surface particles: all of them on every rank (a set of the surface's size,
+    in global-id order, so the result does not depend on the rank count), and this rank's rows'
+    flags and normals."""
+    ids: np.ndarray            # (n_surface,) global ids (rows)
+    x: np.ndarray              # (n_surface, 3) positions
     normals: np.ndarray        # (n_surface, 3) outward unit normals
     flag_rows: np.ndarray      # (n_local,) bool
     normal_rows: np.ndarray    # (n_local, 3), zero where not surface
@@ -49,9 +51,11 @@ class SurfaceDetection(Effect):
                                            angle=np.radians(sp.scan_angle_deg), idw_radius=sp.idw_radius)
         rows = surface.detect(parts.x[ids], parts.volume[ids], ~parts.wall[ids], ctx.layout.n_local, h=s.h,
                               dx=parts.dx, kernel=s.sph.kernel, params=params)
-        gathered = ctx.comm.allgather((ctx.owned[rows.flag], rows.normal[rows.flag]))
+        owned_x = parts.x[ctx.owned]
+        gathered = ctx.comm.allgather((ctx.layout.owned_ids[rows.flag], owned_x[rows.flag], rows.normal[rows.flag]))
         sid = np.concatenate([g[0] for g in gathered])
-        snormal = np.concatenate([g[1] for g in gathered]) if sid.size else np.zeros((0, 3))
+        sx = np.concatenate([g[1] for g in gathered]).reshape(-1, 3)
+        snormal = np.concatenate([g[2] for g in gathered]).reshape(-1, 3)
         order = np.argsort(sid)
-        return {"surface": SurfaceSet(ids=sid[order], normals=snormal[order], flag_rows=rows.flag,
+        return {"surface": SurfaceSet(ids=sid[order], x=sx[order], normals=snormal[order], flag_rows=rows.flag,
                                       normal_rows=rows.normal)}

@@ -34,7 +34,7 @@ The explicit limit.  The term adds |dP_a/dT_a| / (m_a c_a) to the explicit limit
 it), and the run is held to it: a state term cannot stop the stepper, so when a particle with
 exposed area is handed to the term above ``max_temperature`` (or below absolute zero) the term
 returns NaN for it, the stepper's guard stops the run after that step (exit 3, "non-finite
-temperature"; last_good.npz holds the state before, the first one over the bound, reached by a step
+temperature"; last_good/ holds the state before, the first one over the bound, reached by a step
 taken from below it) and the term says why on stderr, naming the key. Every state the scheme
 evaluates therefore lies within the bound the limit was set for.  The default, 5000 K, lies above
 the boiling point of the common engineering metals (Al 2743, Fe 3134, Ni 3186, Ti 3560 K; not W, Re,
@@ -363,7 +363,7 @@ class SurfaceLoss(Effect):
             found = ctx["surface"] if needs_surface(s) else None
             area, _ = detected_areas(
                 parts.cell, cell, dx, flat_planes(s),
-                x_surface=None if found is None else parts.x[found.ids],
+                x_surface=None if found is None else found.x,
                 n_surface=None if found is None else found.normals,
                 n_rows=None if found is None else found.normal_rows[:cell.shape[0]])
         rows = np.flatnonzero(area > 0)
