@@ -166,3 +166,31 @@ def test_path_step_benchmark_runs_and_records(tmp_path):
     assert len(data["step_s"]["path"]) == len(data["step_s"]["static"]) == 3
     assert data["ratio_path_over_static"] > 0 and data["source_fill_s"]["median"] > 0
     assert (tmp_path / "path_step.md").read_text().count("path / static") == 1
+
+
+def test_step_bound_benchmark_runs_and_records(tmp_path):
+    """benchmarks.performance.step_bound at its smoke size (the figures are the 1e6 run's): every
+    storage format timed on 1 rank and AIJ/SELL on 2, the bytes as stored, the same temperatures,
+    no kernel faster than its bound."""
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.performance.step_bound", "--quick",
+                           "--results", str(tmp_path)], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, f"stdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}"
+    data = json.loads((tmp_path / "step_bound_quick.json").read_text())
+    a = data["analysis"]
+    rows, nnz = a["rows"], a["nnz"]
+    one, two = a["ranks"]["1"]["formats"], a["ranks"]["2"]["formats"]
+    assert set(one) >= {"aij", "sell", "c_f64_scalar", "f32_scalar"} and set(two) == {"aij", "sell"}
+    assert one["aij"]["stored_entries"] == nnz == two["aij"]["stored_entries"]
+    assert one["sell"]["stored_entries"] >= nnz and one["f32_scalar"]["stored_entries"] == nnz - rows
+    assert one["aij"]["read_bytes_terms"]["entries"] == 12 * nnz
+    assert one["f32_scalar"]["read_bytes_terms"]["values"] == 4 * (nnz - rows)
+    assert one["f32_scalar"]["matmult_read_bytes"] < one["aij"]["matmult_read_bytes"]
+    for r, fm in (("1", one), ("2", two)):
+        for kind, f in fm.items():
+            assert _median(f["ts_step_s"]) > 0 and _median(f["mult_s"]) > 0, (r, kind)
+            assert f["ts_vs_bound"]["best_ratio"] >= 1.0 and f["mult_vs_bound"]["best_ratio"] >= 1.0, (r, kind)
+            assert f["max_rel_diff_vs_aij"] <= (1e-6 if kind.startswith("f32") else 1e-12), (r, kind)
+    assert a["ranks"]["2"]["bandwidth"]["read"]["GBps"]["median"] > 0
+    assert "aij" in a["speedup_2_over_1"] and any("2 ranks vs 1" in t["target"] for t in a["targets"])
+    table = (tmp_path / "step_bound_quick.md").read_text()
+    assert "Read bandwidth" in table and "2 ranks against 1" in table and "Targets" in table

@@ -32,3 +32,19 @@ def test_wheel_runs_a_builtin_case_from_another_directory(tmp_path):
     out = run("-m", "sphpetsc", "static-cuboid", "--set", "particles.per_side=9", "--set", "run.end_tau=0.2",
               "--no-fields", "--quiet", "--out", "out")
     assert (elsewhere / "out" / "summary.json").exists() and out == ""
+
+
+def test_setup_keys_the_petsc_build_on_its_flags_and_this_cpu():
+    """setup.sh --build-key: what a cached or installed PETSc/petsc4py build is checked against (a wheel
+    cache carried to another CPU, or other flags, must not be reused): the native build names what
+    -march=native means here, the portable one (SPHPETSC_PORTABLE=1) has no -march at all."""
+    setup = str(ROOT / "setup.sh")
+    subprocess.run(["bash", "-n", setup], check=True)
+
+    def key(**env):
+        return subprocess.run(["bash", setup, "--build-key"], env=dict(os.environ, **env), capture_output=True,
+                              text=True, check=True, timeout=60).stdout.strip()
+    native, portable = key(SPHPETSC_PORTABLE="0"), key(SPHPETSC_PORTABLE="1")
+    assert "COPTFLAGS=-O3 -march=native native=" in native and "-march" not in portable
+    assert native.split(" | ")[1] == portable.split(" | ")[1] == "petsc4py CFLAGS=-O1 -fwrapv -DNDEBUG"
+    assert native.startswith("petsc 3.26.1 ") and "--with-debugging=0" in native

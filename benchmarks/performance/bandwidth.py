@@ -69,18 +69,19 @@ def compiler() -> str:
     return str(cc)
 
 
-def build() -> tuple[str, dict]:
-    """Compile stream_kernels.c once per source + flags (cached in the temp folder, written
-    atomically so that workers starting at once do not race).  Returns (library, build info)."""
+def build(source: Path = SOURCE) -> tuple[str, dict]:
+    """Compile ``source`` (default stream_kernels.c) once per source + flags (cached in the temp
+    folder, written atomically so that workers starting at once do not race).  Returns (library,
+    build info)."""
     cc = compiler()
-    key = hashlib.sha256(SOURCE.read_bytes() + " ".join([cc, *CFLAGS]).encode()).hexdigest()[:16]
+    key = hashlib.sha256(source.read_bytes() + " ".join([cc, *CFLAGS]).encode()).hexdigest()[:16]
     folder = Path(tempfile.gettempdir()) / f"sphpetsc-bench-kernels-{key}"
-    lib, asm = folder / "libstream_kernels.so", folder / "stream_kernels.s"
+    lib, asm = folder / f"lib{source.stem}.so", folder / f"{source.stem}.s"
     if not (lib.exists() and asm.exists()):
         folder.mkdir(parents=True, exist_ok=True)
         tag = f".{os.getpid()}.tmp"
         for out, extra in ((asm, ["-S"]), (lib, ["-shared"])):
-            subprocess.run([cc, *CFLAGS, *extra, "-o", str(out) + tag, str(SOURCE)], check=True,
+            subprocess.run([cc, *CFLAGS, *extra, "-o", str(out) + tag, str(source)], check=True,
                            capture_output=True, text=True)
             os.replace(str(out) + tag, out)
     streaming = bool(STREAMING_STORE.search(asm.read_text()))

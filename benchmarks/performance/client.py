@@ -18,8 +18,8 @@ class WorkerError(RuntimeError):
 
 class Worker:
     def __init__(self, overrides, ranks=1, case="static-cuboid", module="benchmarks.performance.worker",
-                 extra=(), timeout=None):
-        cmd = [sys.executable, "-m", module, "--case", case]
+                 extra=(), timeout=None, python=None):
+        cmd = [python or sys.executable, "-m", module, "--case", case]
         for o in overrides:
             cmd += ["--set", o]
         cmd += list(extra)

@@ -17,6 +17,13 @@ line ``@@ {json}`` on stdout (rank 0).  Commands ("op"):
   particles (benchmarks.performance.pysph_engine), one of its PATHS: "evaluator",
   "evaluator_rebin", "static" or "default";
 * ``compare``: the engines' temperatures against the TS one (each must have taken the same steps);
+* ``formats`` ``kinds``: the operator in other storage formats (``sell``: MatConvert, any rank
+  count; 1 rank: ``c_f64_scalar`` / ``c_f64_avx512``, the plain C CSR product, and
+  ``f32_scalar`` / ``f32_avx512``, single-precision values accumulated in double, both from
+  benchmarks.performance.spmv in a MatShell), with the bytes each product reads;  ``use``
+  ``kind``: the format ``ts`` and ``mult`` use from now on (``aij``: the solver's own);
+  ``format_agreement`` ``steps``: each format's temperatures after ``steps`` steps from T = 0
+  against AIJ's;
 * ``lexmult`` ``n`` (1 rank): MatMults of the same operator in slab-lexicographic order;
 * ``bound`` [``ws``] [``min_time``]: the bandwidth kernels (C: benchmarks.performance.bandwidth;
   PETSc: Vec dot, norms, AXPY) on every rank at once, each rank over ``ws`` / ranks bytes, or by
@@ -37,6 +44,7 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import petsc4py
 
@@ -52,6 +60,7 @@ from sphpetsc.scene import load_scene  # noqa: E402
 from sphpetsc.simulation import set_up  # noqa: E402
 from sphpetsc.stepping import Stepper, StepState  # noqa: E402
 
+from . import spmv  # noqa: E402
 from .bandwidth import C_KERNELS, CKernels  # noqa: E402
 
 
@@ -151,6 +160,8 @@ class Worker:
         self.dt = float(dt)
         self.stepper = make_stepper(self.case, self.dt)
         self.y = self.case.mat.createVecLeft()
+        self.formats = {"aij": self.case.mat}         # name -> the Mat a product uses (op_formats)
+        self.mult_mat = self.case.mat
 
     # -- engines ---------------------------------------------------------------------------
     def op_ts(self, steps):
@@ -174,7 +185,7 @@ class Worker:
         return {"cpu_fraction_min": self.comm.allreduce(f, op=MPI.MIN)}
 
     def op_mult(self, n):
-        x, y, mat = self.stepper.u, self.y, self.case.mat
+        x, y, mat = self.stepper.u, self.y, self.mult_mat
         self.comm.Barrier()
         c0, t0 = time.process_time(), time.perf_counter()
         for _ in range(n):
@@ -373,6 +384,81 @@ class Worker:
                 "ws_bytes_per_rank": self.comm.gather(ck.ws_bytes, root=0),
                 "ws_bytes_total": self.comm.allreduce(ck.ws_bytes), "build": ck.build_info}
 
+    # -- storage formats of the operator (benchmarks.performance.step_bound) ----------------
+    def _format_bytes(self, mat) -> dict:
+        """Bytes one product with PETSc matrix ``mat`` reads on this rank (as _matmult_traffic, but
+        reads only: y's own store is not one): the entries as stored (SELL: with its padding), the
+        row offsets, x, y's write-allocate, the ghosts."""
+        aij = self._matmult_traffic()
+        n, terms = aij["rows"], aij["matmult_terms"]
+        if mat is self.case.mat:
+            offsets = terms["row_offsets"]
+        else:                                   # SELL: one offset per slice of 8 rows, per block
+            offsets = INDEX * ((n + 7) // 8 + 1) * (2 if self.comm.size > 1 else 1)
+        return {"entries": (SCALAR + INDEX) * _stored_entries(mat), "row_offsets": offsets,
+                "x_read": SCALAR * n, "y_write_allocate": SCALAR * n, "ghosts": terms["ghosts"]}
+
+    def op_formats(self, kinds):
+        out = {}
+        csr = None
+        for kind in kinds:
+            t0 = time.perf_counter()
+            if kind in self.formats:
+                pass
+            elif kind == "sell":
+                self.formats[kind] = self.case.mat.convert(PETSc.Mat.Type.SELL)     # MatConvert: a copy
+            elif kind.startswith(("c_f64_", "f32_")):
+                if self.comm.size > 1:
+                    raise RuntimeError(f"{kind}: 1 rank only")
+                if csr is None:
+                    csr = self.case.mat.getValuesCSR()
+                variant = kind.rsplit("_", 1)[1]
+                op = (spmv.CSR64(*csr, variant=variant) if kind.startswith("c_f64_") else
+                      spmv.F32Operator(*csr, self.case.heat_cap, variant=variant))
+                if op.variant != variant:
+                    raise RuntimeError(f"{kind}: the kernels were built without AVX-512")
+                self.formats[kind] = _shell(op, self.case.mat, self.comm)
+            else:
+                raise ValueError(f"unknown format {kind!r}")
+            mat = self.formats[kind]
+            ctx = mat.getPythonContext() if mat.getType() == "python" else None
+            if ctx is not None:
+                rb = ctx.op.read_bytes()
+                info = {"type": f"C {kind}", "read_bytes_terms": rb, "stored_entries": int(ctx.op.ja.size)}
+                if hasattr(ctx.op, "row_sum_error"):
+                    info["max_row_sum_change_W_per_K"] = ctx.op.row_sum_error
+            else:
+                rb = self._format_bytes(mat)
+                info = {"type": mat.getType(), "read_bytes_terms": rb,
+                        "stored_entries": self.comm.allreduce(_stored_entries(mat))}
+                rb = {k: self.comm.allreduce(v) for k, v in rb.items()}
+                info["read_bytes_terms"] = rb
+            info["read_bytes"] = sum(rb.values())
+            info["prepare_s"] = time.perf_counter() - t0
+            out[kind] = info
+        del csr
+        return {"formats": out}
+
+    def op_use(self, kind):
+        self.mult_mat = self.stepper.mat = self.formats[kind]
+        return {"kind": kind}
+
+    def op_format_agreement(self, steps):
+        """Each format's T after ``steps`` steps from T = 0, against AIJ's (max |diff| / max |T|)."""
+        results = {}
+        for kind in self.formats:
+            self.op_use(kind)
+            self.op_reset()
+            self.op_ts(steps)
+            results[kind] = self.stepper.u.getArray(readonly=True).copy()
+        self.op_use("aij")
+        self.op_reset()
+        ref = results["aij"]
+        scale = self.comm.allreduce(float(np.max(np.abs(ref))) if ref.size else 0.0, op=MPI.MAX) or 1.0
+        return {"steps": steps, "T_max": scale, "max_rel_diff": {
+            k: self.comm.allreduce(float(np.max(np.abs(v - ref))) if v.size else 0.0, op=MPI.MAX) / scale
+            for k, v in results.items()}}
+
     def op_reset(self):
         """Every engine back to T = 0 at t = 0 (for an agreement check after timing rounds)."""
         st = self.stepper
@@ -435,11 +521,45 @@ class Worker:
     def op_mem(self):
         return {"per_rank": self.comm.gather(memory_kib(), root=0)}
 
+    def op_build_info(self):
+        """PETSc's C flags (CC_FLAGS of the petscvariables of the PETSc this worker runs)."""
+        cfg = petsc4py.get_config()
+        path = Path(cfg["PETSC_DIR"]) / cfg.get("PETSC_ARCH", "") / "lib" / "petsc" / "conf" / "petscvariables"
+        flags = "?"
+        if path.exists():
+            for line in path.read_text().splitlines():
+                if line.startswith("CC_FLAGS ="):
+                    flags = line.split("=", 1)[1].strip()
+        return {"petsc_cc_flags": flags, "python": sys.executable, "petsc_version": PETSc.Sys.getVersion()}
+
     def op_info(self):
         if self.case is None:
             return {"ranks": self.comm.size, "built": False}
         return {**self.case.info(), "dt": self.dt, "setup_timings_s": self.case.timings,
                 "steps": dict(self.steps)}
+
+
+def _stored_entries(mat) -> int:
+    """Entries this rank's part of ``mat`` stores and a product reads, padding included (SELL pads
+    each slice of 8 rows to its longest row; PETSc's MatGetInfo counts the padding as used)."""
+    return int(mat.getInfo(PETSc.Mat.InfoType.LOCAL)["nz_used"])
+
+
+class _ShellContext:
+    """A MatShell's context: y = op x with a compiled product (benchmarks.performance.spmv)."""
+
+    def __init__(self, op):
+        self.op = op
+
+    def mult(self, mat, x, y):
+        with y as ya:
+            self.op.mult(x.getArray(readonly=True), ya)
+
+
+def _shell(op, like: PETSc.Mat, comm) -> PETSc.Mat:
+    shell = PETSc.Mat().createPython(like.getSizes(), context=_ShellContext(op), comm=comm)
+    shell.setUp()
+    return shell
 
 
 def _next_command(comm):
