@@ -63,9 +63,7 @@ def summarise(sim, marched, observers, t_total) -> dict:
         "effects": [name for name, _ in problem.effects],
         "effects_s": {name: sec for name, sec in problem.effects},
         "timings_s": timings, "distribution": sim.distribution, "work_estimate": marched.estimate,
-        "solver": {"nonlinear_iterations": sim.stepper.ts.getSNESIterations(),
-                   "linear_iterations": sim.stepper.ts.getKSPIterations(),
-                   "step_rejections": sim.stepper.ts.getStepRejections()},
+        "solver": sim.stepper.solver_counts(),       # a restarted run's include those before it
         "energy": energy_summary(sim), "scene": scene.to_dict(), "warnings": [],
     }
     for obs in observers:

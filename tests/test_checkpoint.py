@@ -133,7 +133,7 @@ def test_implicit_restart(scheme, bound, tmp_path):
     difference = np.max(np.abs(T_part - T_full)) / np.max(np.abs(T_full))
     assert difference <= max(bound, 1e-12), difference
     if scheme == "beuler":
-        assert_same_run(full, part, skip={"solver"})
+        assert_same_run(full, part)               # the solver counts too: those before the restart are kept
         s = read_run(part)[0]
         assert s["ts_type"] == "beuler" and s["energy"] == read_run(full)[0]["energy"]
 
