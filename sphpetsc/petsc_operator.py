@@ -30,6 +30,12 @@ class Operator:
     pairs: int                # neighbour pairs seen by this rank's rows
     wall_source: np.ndarray | None = None   # (n_local,) the constant power the held walls put into each row, W
     ghost_columns: int = 0    # distinct columns of other ranks in these rows: the values a MatMult receives
+    # PETSc's own storage of the Mat (the arrays it was created on, no copy; matmult.py reads them):
+    # the diagonal block (ia, ja local, a) and the off-diagonal block, whose column indices PETSc
+    # renumbers in place into positions in ``ghosts``, the sorted global ids of those columns
+    diag_csr: tuple = ()
+    off_csr: tuple | None = None
+    ghosts: np.ndarray | None = None
 
 
 class _Growing:
@@ -98,7 +104,7 @@ def petsc_operator(comm, layout, blocks, heat_capacity: np.ndarray, *, scaled: b
     np.cumsum(off_ptr, out=off_ptr)
     diag = (diag_ptr, diag_cols.finish(), diag_vals.finish())
     off = (off_ptr, off_cols.finish(), off_vals.finish())
-    ghost_columns = int(np.unique(off[1]).size) if off[1].size else 0
+    ghosts = np.unique(off[1]) if off[1].size else np.zeros(0, itype)
     size = ((n_local, n_global), (n_local, n_global))
     if comm.size == 1:
         mat = PETSc.Mat().createAIJWithArrays(size=size, csr=diag, comm=comm)
@@ -106,4 +112,5 @@ def petsc_operator(comm, layout, blocks, heat_capacity: np.ndarray, *, scaled: b
         mat = PETSc.Mat().createAIJWithArrays(size=size, csr=(diag, off), comm=comm)
     mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
     return Operator(mat=mat, scaled=scaled, gershgorin=gershgorin, wall_diag=wall_diag, pairs=pairs,
-                    wall_source=wall_source, ghost_columns=ghost_columns)
+                    wall_source=wall_source, ghost_columns=int(ghosts.size), diag_csr=diag,
+                    off_csr=off if comm.size > 1 else None, ghosts=ghosts)

@@ -65,7 +65,10 @@ def summarise(sim, marched, observers, t_total) -> dict:
         "timings_s": timings, "distribution": sim.distribution, "work_estimate": marched.estimate,
         "solver": sim.stepper.solver_counts(),       # a restarted run's include those before it
         "energy": energy_summary(sim), "scene": scene.to_dict(), "warnings": [],
+        "matmult": sim.stepper.matmult.to_dict(),
     }
+    if sim.stepper.matmult.agreement_failed:
+        summary["warnings"].append(sim.stepper.matmult.reason)
     for obs in observers:
         for key, value in obs.summary().items():
             if key == "warnings":

@@ -245,6 +245,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "output_every_tau": ("float_or_auto", "auto", POSITIVE),
         "output_every": ("float_or_auto", "auto", POSITIVE),   # s
         "ts_type": ("str", "euler", None),                # PETSc -ts_type overrides
+        # the explicit step's product (sphpetsc/matmult.py): "auto" the compiled AVX-512 loop when
+        # it builds here, else PETSc's MatMult; "native" the compiled loop (scalar without AVX-512)
+        "matmult": ("str", "auto", _choice("auto", "native", "petsc")),
     },
 }
 
@@ -450,6 +453,7 @@ class Run:
     output_every_tau: float     # resolved: always a number
     output_every: Any
     ts_type: str
+    matmult: str = "auto"
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ from .distribute import build_local
 from .laser import SPOT_TRAVEL_W0
 from .problem import build_problem
 from .material_state import EnthalpyState
+from .matmult import choose_product
 from .stability import stability_bound, with_rate, with_slope
 from .stepping import Stepper, audit_rule, auto_time_step, is_explicit
 from .terms import StateTerm
@@ -117,11 +118,16 @@ def make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, *, progress=N
                      + sum(max(0.0, e) for e in state.terms_J.values()))
         return abs(t_wall) + 2.0 * energy_in / min_cap + 1e-12
 
-    return Stepper(comm=comm, mat=problem.operator.mat, heat_capacity=heat_capacity, terms=problem.terms,
+    choice = choose_product(scene.run.matmult, problem.operator, comm, is_explicit(ts_type))
+    if scene.run.matmult == "native" and choice.kind == "petsc" and is_explicit(ts_type):
+        raise SceneError(f"run.matmult = 'native': {choice.reason}")
+    stepper = Stepper(comm=comm, mat=problem.operator.mat, heat_capacity=heat_capacity, terms=problem.terms,
                    wall_coupling=wall_coupling, wall_source=wall_source, ts_type=ts_type, dt=dt,
                    explicit_scaled=is_explicit(ts_type), temperature_bound=temperature_bound,
                    progress=progress, boundary_rule=audit_rule(ts_type),
-                   should_stop=should_stop, state_map=state_map)
+                   should_stop=should_stop, state_map=state_map, product=choice.product)
+    stepper.matmult = choice
+    return stepper
 
 
 def distribution_summary(comm, particles, layout, operator) -> dict:

@@ -106,10 +106,11 @@ class Stepper:
 
     def __init__(self, *, comm, mat, heat_capacity, terms=(), wall_coupling=None, wall_source=None,
                  ts_type, dt, explicit_scaled, temperature_bound, progress=None,
-                 boundary_rule="trapezoid", should_stop=None, state_map=None):
+                 boundary_rule="trapezoid", should_stop=None, state_map=None, product=None):
         self.comm = comm
         self.map = state_map
         self.mat = mat                        # A = M^-1 L (explicit) or L (implicit)
+        self.product = mat if product is None else product   # what the explicit RHS multiplies with (matmult.py)
         self.M = heat_capacity                # Vec, J/K
         self.sources = [t for t in terms if isinstance(t, SourceTerm)]
         self.state_terms = [t for t in terms if isinstance(t, StateTerm)]
@@ -226,7 +227,7 @@ class Stepper:
         return self._work
 
     def _rhs(self, ts, t, u, f):                  # explicit: f = M^-1 (L u + S + terms(u))
-        self.mat.mult(self._conducted(u), f)
+        self.product.mult(self._conducted(u), f)
         if self._source_on:
             f.axpy(1.0, self.q)
         extra = self._state_power(t, u)

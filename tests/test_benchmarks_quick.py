@@ -179,8 +179,10 @@ def test_step_bound_benchmark_runs_and_records(tmp_path):
     a = data["analysis"]
     rows, nnz = a["rows"], a["nnz"]
     one, two = a["ranks"]["1"]["formats"], a["ranks"]["2"]["formats"]
-    assert set(one) >= {"aij", "sell", "c_f64_scalar", "f32_scalar"} and set(two) == {"aij", "sell"}
+    assert set(one) >= {"solver", "aij", "sell", "c_f64_scalar", "f32_scalar"} and set(two) == {"solver", "aij", "sell"}
     assert one["aij"]["stored_entries"] == nnz == two["aij"]["stored_entries"]
+    assert one["solver"]["stored_entries"] == nnz == two["solver"]["stored_entries"]
+    assert one["solver"]["read_bytes_terms"] == one["aij"]["read_bytes_terms"]     # the same arrays
     assert one["sell"]["stored_entries"] >= nnz and one["f32_scalar"]["stored_entries"] == nnz - rows
     assert one["aij"]["read_bytes_terms"]["entries"] == 12 * nnz
     assert one["f32_scalar"]["read_bytes_terms"]["values"] == 4 * (nnz - rows)
@@ -191,6 +193,6 @@ def test_step_bound_benchmark_runs_and_records(tmp_path):
             assert f["ts_vs_bound"]["best_ratio"] >= 1.0 and f["mult_vs_bound"]["best_ratio"] >= 1.0, (r, kind)
             assert f["max_rel_diff_vs_aij"] <= (1e-6 if kind.startswith("f32") else 1e-12), (r, kind)
     assert a["ranks"]["2"]["bandwidth"]["read"]["GBps"]["median"] > 0
-    assert "aij" in a["speedup_2_over_1"] and any("2 ranks vs 1" in t["target"] for t in a["targets"])
+    assert {"solver", "aij"} <= set(a["speedup_2_over_1"]) and any("2 ranks vs 1" in t["target"] for t in a["targets"])
     table = (tmp_path / "step_bound_quick.md").read_text()
     assert "Read bandwidth" in table and "2 ranks against 1" in table and "Targets" in table

@@ -5,10 +5,11 @@ machinery: workers built by sphpetsc.simulation.set_up, timed round after round,
 * the compiled bandwidth kernels (benchmarks.performance.bandwidth: C sum, dot, 4-stream sum, copy,
   triad, PETSc's Vec dot, norms, AXPY) at the operator's own working set and above the last-level
   cache, on 1 process and on 2 at once;
-* the explicit step through PETSc TS (MatMult + AXPY of the source) and the bare product, on 1 rank
-  in each format: PETSc AIJ (the solver's), PETSc SELL (MatConvert), the plain C CSR product
+* the explicit step through PETSc TS (the product + AXPY of the source) and the bare product, on 1
+  rank in each format: the solver's own (sphpetsc.matmult: a compiled loop with software prefetch
+  over PETSc's AIJ arrays), PETSc AIJ's MatMult, PETSc SELL (MatConvert), the plain C CSR product
   (scalar, AVX-512) and single-precision values accumulated in double (scalar, AVX-512; spmv.py);
-* the step on 2 ranks (AIJ, SELL).
+* the step on 2 ranks (the solver's, AIJ, SELL).
 
 The bound of a kernel = the bytes it must read (the stored values, column indices and row offsets
 as the matrix really holds them, x, y's write-allocate, the step's Vec reads from PETSc's event
@@ -34,10 +35,12 @@ from .client import Worker
 from .suite import DEFAULT_OPERATOR, calibrate, fmt, kernel_rounds, load, rounds, versus_bound, wait_quiet
 from ..common import RESULTS, machine, record
 
-# 1 rank: PETSc's formats, then the compiled products (their AVX-512 loops when the compiler targets it)
-FORMATS_1 = ["aij", "sell", "c_f64_scalar", "c_f64_avx512", "f32_scalar", "f32_avx512"]
-FORMATS_2 = ["aij", "sell"]
-LABEL = {"aij": "PETSc AIJ (the solver's)", "sell": "PETSc SELL (MatConvert)",
+# 1 rank: the solver's own product (sphpetsc.matmult), PETSc's formats, then the benchmark's compiled
+# products (their AVX-512 loops when the compiler targets it)
+FORMATS_1 = ["solver", "aij", "sell", "c_f64_scalar", "c_f64_avx512", "f32_scalar", "f32_avx512"]
+FORMATS_2 = ["solver", "aij", "sell"]
+LABEL = {"solver": "the solver's (sphpetsc.matmult on AIJ's arrays)", "aij": "PETSc AIJ MatMult",
+         "sell": "PETSc SELL (MatConvert)",
          "c_f64_scalar": "C CSR, double, scalar loop", "c_f64_avx512": "C CSR, double, AVX-512 gather",
          "f32_scalar": "C, float values + double diagonal, scalar", "f32_avx512": "C, float values + double diagonal, AVX-512"}
 FULL = {"per_side": 126, "repeats": 7, "segment_s": 1.5, "kernel_min_s": 0.2, "big_ws": 2.6e9,
@@ -93,7 +96,7 @@ def start_workers(cfg, overrides, baseline):
     groups = {"1": (Worker(overrides, ranks=1, extra=["--no-scipy"]), formats_1()),
               "2": (Worker(overrides, ranks=2), FORMATS_2)}
     if baseline:
-        groups["1b"] = (Worker(overrides, ranks=1, extra=["--no-scipy"], python=baseline), FORMATS_2)
+        groups["1b"] = (Worker(overrides, ranks=1, extra=["--no-scipy"], python=baseline), FORMATS_2[1:])
     return groups
 
 
@@ -183,7 +186,7 @@ def targets(out) -> list:
     best = out["fastest_1_rank"]
     t = [{"target": f"1-rank step ({k.upper()}) / read bound <= {TARGET_RATIO}",
           "measured": one[k]["ts_vs_bound"]["median_ratio"], "met": one[k]["ts_vs_bound"]["median_ratio"] <= TARGET_RATIO}
-         for k in ("aij", "sell")]
+         for k in ("solver", "aij", "sell")]
     t.append({"target": f"1-rank step, fastest format ({best}) / its own read bound <= {TARGET_RATIO}",
               "measured": one[best]["ts_vs_bound"]["median_ratio"],
               "met": one[best]["ts_vs_bound"]["median_ratio"] <= TARGET_RATIO})
@@ -205,7 +208,7 @@ def analyse(m, cfg):
            "ranks": {g: group_analysis(m, cfg, g) for g in m["formats"]}}
     out["speedup_2_over_1"] = speedups(m["rounds"], "2", FORMATS_2)
     if "1b" in m["formats"]:
-        out["speedup_over_baseline_build"] = speedups(m["rounds"], "1", FORMATS_2, ref="1b")
+        out["speedup_over_baseline_build"] = speedups(m["rounds"], "1", FORMATS_2[1:], ref="1b")
     out["bandwidth_2_over_1"] = (out["ranks"]["2"]["bandwidth"]["read"]["GBps"]["median"]
                                  / out["ranks"]["1"]["bandwidth"]["read"]["GBps"]["median"])
     one = out["ranks"]["1"]["formats"]

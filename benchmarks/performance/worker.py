@@ -160,8 +160,11 @@ class Worker:
         self.dt = float(dt)
         self.stepper = make_stepper(self.case, self.dt)
         self.y = self.case.mat.createVecLeft()
-        self.formats = {"aij": self.case.mat}         # name -> the Mat a product uses (op_formats)
-        self.mult_mat = self.case.mat
+        # name -> what a product multiplies with (op_formats): "solver" is the explicit step's own
+        # product (sphpetsc.matmult: the compiled loop, or PETSc's Mat where it falls back), "aij"
+        # PETSc's MatMult on the same matrix
+        self.formats = {"solver": self.stepper.product, "aij": self.case.mat}
+        self.mult_mat = self.stepper.product
 
     # -- engines ---------------------------------------------------------------------------
     def op_ts(self, steps):
@@ -421,6 +424,12 @@ class Worker:
             else:
                 raise ValueError(f"unknown format {kind!r}")
             mat = self.formats[kind]
+            if not isinstance(mat, PETSc.Mat):        # the solver's compiled product: AIJ's own arrays
+                rb = {k: self.comm.allreduce(v) for k, v in self._format_bytes(self.case.mat).items()}
+                out[kind] = {"type": self.stepper.matmult.kind, "read_bytes_terms": rb,
+                             "stored_entries": self.comm.allreduce(_stored_entries(self.case.mat)),
+                             "read_bytes": sum(rb.values()), "prepare_s": 0.0}
+                continue
             ctx = mat.getPythonContext() if mat.getType() == "python" else None
             if ctx is not None:
                 rb = ctx.op.read_bytes()
@@ -440,7 +449,7 @@ class Worker:
         return {"formats": out}
 
     def op_use(self, kind):
-        self.mult_mat = self.stepper.mat = self.formats[kind]
+        self.mult_mat = self.stepper.product = self.formats[kind]
         return {"kind": kind}
 
     def op_format_agreement(self, steps):

@@ -1,0 +1,203 @@
+"""The explicit step's product y = A x with a compiled loop over PETSc's own AIJ arrays.
+
+PETSc's MatMult is the reference and stays the product of every implicit scheme (its KSP and the
+Jacobian need the Mat).  The explicit step spends nearly all its time in one MatMult, and PETSc's
+AIJ product reads its bytes at two thirds of the machine's read rate; matmult.c prefetches the
+value and index streams in software and comes within 15 % of it (benchmarks/results/step_bound.md).
+
+The product works on the very arrays PETSc holds (petsc_operator creates the Mat on them without a
+copy), so it costs no memory: the diagonal block as built, the off-diagonal block with the column
+indices PETSc renumbered in place to its ghost numbering (the sorted distinct columns of other
+ranks, ``Operator.ghosts``), and a scatter of those ghost values.  Like MPIAIJ's MatMult: start the
+ghost scatter, multiply the diagonal block, finish the scatter, add the off-diagonal block.
+
+Whether it is used: ``run.matmult`` ("auto": the AVX-512 loop in an explicit run when the compiler
+builds it for this CPU, else PETSc's MatMult; "native": the compiled loop in an explicit run, its
+portable scalar form without AVX-512; "petsc": PETSc's MatMult).  Before it is used it is checked
+against PETSc's MatMult on a random vector (within 1e-12 of max |y|); a mismatch falls back to
+PETSc with a warning, so an unexpected storage never changes a result.
+
+The library is compiled once per source, compiler and flags (``-O3 -march=native``) into the user's
+cache folder, written under a temporary name and renamed, so ranks starting at once do not race.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+SOURCE = Path(__file__).with_name("matmult.c")
+FLAGS = ["-O3", "-march=native", "-fPIC", "-shared"]
+MODES = ("auto", "native", "petsc")
+AGREEMENT = 1e-12           # max |y_compiled - y_petsc| / max |y_petsc| on the check vector
+
+
+class Unavailable(RuntimeError):
+    """The compiled product cannot be built or used here (the message says why)."""
+
+
+def compiler() -> str:
+    """$CC, else the venv's mpicc (next to this Python: the compiler PETSc was built with), else cc."""
+    for cc in (os.environ.get("CC"), str(Path(sys.executable).parent / "mpicc"), shutil.which("cc"),
+               shutil.which("gcc")):
+        if cc and (Path(cc).exists() or shutil.which(cc)):
+            return cc
+    raise Unavailable("no C compiler ($CC, mpicc next to python, cc or gcc)")
+
+
+def cache_folder() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or (Path.home() / ".cache")
+    folder = Path(base) / "sphpetsc"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        return folder
+    except OSError:
+        return Path(tempfile.gettempdir())
+
+
+_LIBRARY = None
+
+
+def library():
+    """(ctypes library, info): matmult.c compiled for this CPU, cached (built on the first call)."""
+    global _LIBRARY
+    if _LIBRARY is None:
+        cc = compiler()
+        key = hashlib.sha256(SOURCE.read_bytes() + " ".join([cc, *FLAGS]).encode()).hexdigest()[:16]
+        lib = cache_folder() / f"libsphpetsc-matmult-{key}.so"
+        if not lib.exists():
+            tmp = f"{lib}.{os.getpid()}.tmp"
+            proc = subprocess.run([cc, *FLAGS, "-o", tmp, str(SOURCE)], capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise Unavailable(f"{cc} could not build {SOURCE.name}: {proc.stderr.strip().splitlines()[-1:]}")
+            os.replace(tmp, lib)
+        dll = ctypes.CDLL(str(lib))
+        P, I64, INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+        dll.sph_matmult_have_avx512.restype, dll.sph_matmult_have_avx512.argtypes = INT, []
+        kernels = ["scalar"] + (["avx512"] if dll.sph_matmult_have_avx512() else [])
+        for k in kernels:
+            fn = getattr(dll, f"sph_matmult_{k}")
+            fn.restype, fn.argtypes = None, [I64, P, P, P, P, P, INT]
+        _LIBRARY = (dll, {"compiler": cc, "flags": FLAGS, "library": str(lib), "kernels": kernels})
+    return _LIBRARY
+
+
+@dataclass
+class _Block:
+    ia: np.ndarray
+    ja: np.ndarray
+    a: np.ndarray
+
+    @property
+    def rows(self) -> int:
+        return self.ia.size - 1
+
+
+class CompiledProduct:
+    """y = A x for the operator's PETSc Mat, by the compiled loop over its own arrays."""
+
+    def __init__(self, mat: PETSc.Mat, diag, off, ghosts: np.ndarray, kernel: str):
+        dll, self.build = library()
+        if kernel not in self.build["kernels"]:
+            raise Unavailable(f"{kernel} loop not built for this CPU ({', '.join(self.build['kernels'])} only)")
+        if PETSc.IntType != np.int32:
+            raise Unavailable(f"PETSc's indices are {np.dtype(PETSc.IntType).itemsize * 8}-bit (the loop reads int32)")
+        self.kernel, self._fn = kernel, getattr(dll, f"sph_matmult_{kernel}")
+        self.mat = mat
+        self.diag = _Block(*diag)
+        self.off = _Block(*off) if off is not None and off[1].size else None
+        self.ghost_x = self._scatter = None
+        if self.off is not None:
+            x = mat.createVecRight()
+            self.ghost_x = PETSc.Vec().createSeq(ghosts.size, comm=PETSc.COMM_SELF)
+            index = PETSc.IS().createGeneral(np.asarray(ghosts, dtype=PETSc.IntType), comm=PETSc.COMM_SELF)
+            self._scatter = PETSc.Scatter().create(x, index, self.ghost_x, None)
+            index.destroy()
+            x.destroy()
+
+    def _run(self, block: _Block, x: np.ndarray, y: np.ndarray, add: bool):
+        self._fn(block.rows, block.ia.ctypes.data, block.ja.ctypes.data, block.a.ctypes.data,
+                 x.ctypes.data, y.ctypes.data, int(add))
+
+    def mult(self, x: PETSc.Vec, y: PETSc.Vec):
+        scatter = self._scatter
+        if scatter is not None:
+            scatter.begin(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+        xa = x.getArray(readonly=True)
+        with y as ya:
+            self._run(self.diag, xa, ya, add=False)
+            if scatter is not None:
+                scatter.end(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+                self._run(self.off, self.ghost_x.getArray(readonly=True), ya, add=True)
+
+    def agreement(self, comm) -> float:
+        """max |y - y_petsc| / max |y_petsc| for a random x (the same on any rank count: by global id)."""
+        x, y, ref = self.mat.createVecRight(), self.mat.createVecLeft(), self.mat.createVecLeft()
+        lo, hi = x.getOwnershipRange()
+        x.setArray(np.sin(np.arange(lo, hi) * 0.7071) + 1.5)
+        self.mat.mult(x, ref)
+        self.mult(x, y)
+        r, d = ref.getArray(readonly=True), y.getArray(readonly=True) - ref.getArray(readonly=True)
+        scale = comm.allreduce(float(np.max(np.abs(r), initial=0.0)), op=MPI.MAX) or 1.0
+        diff = comm.allreduce(float(np.max(np.abs(d), initial=0.0)), op=MPI.MAX)
+        for v in (x, y, ref):
+            v.destroy()
+        return diff / scale
+
+
+@dataclass
+class ProductChoice:
+    """What the explicit step multiplies with, and why (summary.json "matmult")."""
+    product: object              # CompiledProduct, or the PETSc Mat itself (both have .mult(x, y))
+    kind: str                    # "compiled-avx512", "compiled-scalar" or "petsc"
+    reason: str
+    agreement: float | None = None
+    agreement_failed: bool = False   # the compiled product was built but disagreed with PETSc's
+
+    def to_dict(self) -> dict:
+        out = {"kind": self.kind, "reason": self.reason}
+        if self.agreement is not None:
+            out["max_rel_diff_vs_petsc"] = self.agreement
+        if isinstance(self.product, CompiledProduct):
+            out["compiler"] = self.product.build["compiler"]
+            out["flags"] = " ".join(self.product.build["flags"])
+        return out
+
+
+def choose_product(mode: str, operator, comm, explicit: bool) -> ProductChoice:
+    """The product of the explicit step for ``run.matmult`` = ``mode`` (collective: every rank
+    decides the same)."""
+    mat = operator.mat
+    if mode == "petsc":
+        return ProductChoice(mat, "petsc", "run.matmult = 'petsc'")
+    if not explicit:
+        return ProductChoice(mat, "petsc", "an implicit scheme: its KSP multiplies with PETSc's Mat")
+    try:
+        lib_kernels = library()[1]["kernels"]
+        kernel = "avx512" if "avx512" in lib_kernels else "scalar"
+        if mode == "auto" and kernel != "avx512":
+            raise Unavailable("no AVX-512 on this CPU or compiler: PETSc's MatMult is as fast as the scalar loop")
+        product = CompiledProduct(mat, operator.diag_csr, operator.off_csr, operator.ghosts, kernel)
+        error = None
+    except Unavailable as exc:
+        product, error = None, str(exc)
+    errors = [e for e in comm.allgather(error) if e]
+    if errors:
+        return ProductChoice(mat, "petsc", errors[0])
+    agreement = product.agreement(comm)
+    if not agreement <= AGREEMENT:
+        return ProductChoice(mat, "petsc", f"the compiled product differed from PETSc's MatMult by {agreement:.1e} "
+                                           f"of max |y| (storage not as expected): PETSc's MatMult is used",
+                             agreement, agreement_failed=True)
+    return ProductChoice(product, f"compiled-{kernel}", f"run.matmult = {mode!r}", agreement)
