@@ -10,9 +10,9 @@
  * Why not PETSc's MatMult_SeqAIJ: PETSc's AVX-512 kernel gathers x eight entries at a time, like the
  * loop below, but it leaves the value and index streams to the hardware prefetcher; the gathers keep
  * that prefetcher from running far enough ahead, and the product reads its 12 bytes per entry at
- * two thirds of the rate a plain read reaches (benchmarks/results/step_bound.md).  Prefetching the
- * values and indices PREFETCH entries ahead in software brings it to within 15 % of the read rate
- * (the distance: 256-512 entries measured best, 2-4 KiB ahead; prefetchnta is 2-3 times slower).
+ * about two thirds of the rate a plain read reaches.  Prefetching the values and indices PREFETCH
+ * entries ahead in software takes the 1e6 product from 1.48 to 1.28 times its read bound
+ * (benchmarks/results/step_bound.md; 256, 512 and 1024 entries ahead measured the same).
  *
  * Two loops: AVX-512 gathers (__AVX512F__ and __AVX512VL__, for the masked tail) with two
  * accumulators, and a portable scalar loop (prefetching too), for a compiler or CPU without them. */

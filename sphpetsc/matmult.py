@@ -2,8 +2,9 @@
 
 PETSc's MatMult is the reference and stays the product of every implicit scheme (its KSP and the
 Jacobian need the Mat).  The explicit step spends nearly all its time in one MatMult, and PETSc's
-AIJ product reads its bytes at two thirds of the machine's read rate; matmult.c prefetches the
-value and index streams in software and comes within 15 % of it (benchmarks/results/step_bound.md).
+AIJ product reads its bytes at about two thirds of the machine's read rate; matmult.c prefetches the
+value and index streams in software: the 1e6 product at 1.28 times its read bound against PETSc's 1.48
+in the same rounds (benchmarks/results/step_bound.md).
 
 The product works on the very arrays PETSc holds (petsc_operator creates the Mat on them without a
 copy), so it costs no memory: the diagonal block as built, the off-diagonal block with the column
@@ -39,7 +40,6 @@ from petsc4py import PETSc
 
 SOURCE = Path(__file__).with_name("matmult.c")
 FLAGS = ["-O3", "-march=native", "-fPIC", "-shared"]
-MODES = ("auto", "native", "petsc")
 AGREEMENT = 1e-12           # max |y_compiled - y_petsc| / max |y_petsc| on the check vector
 
 
@@ -76,13 +76,16 @@ def library():
         cc = compiler()
         key = hashlib.sha256(SOURCE.read_bytes() + " ".join([cc, *FLAGS]).encode()).hexdigest()[:16]
         lib = cache_folder() / f"libsphpetsc-matmult-{key}.so"
-        if not lib.exists():
-            tmp = f"{lib}.{os.getpid()}.tmp"
-            proc = subprocess.run([cc, *FLAGS, "-o", tmp, str(SOURCE)], capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise Unavailable(f"{cc} could not build {SOURCE.name}: {proc.stderr.strip().splitlines()[-1:]}")
-            os.replace(tmp, lib)
-        dll = ctypes.CDLL(str(lib))
+        try:
+            if not lib.exists():
+                tmp = f"{lib}.{os.getpid()}.tmp"
+                proc = subprocess.run([cc, *FLAGS, "-o", tmp, str(SOURCE)], capture_output=True, text=True)
+                if proc.returncode != 0:
+                    raise Unavailable(f"{cc} could not build {SOURCE.name}: {proc.stderr.strip().splitlines()[-1:]}")
+                os.replace(tmp, lib)
+            dll = ctypes.CDLL(str(lib))
+        except OSError as exc:
+            raise Unavailable(f"the compiled product could not be built or loaded: {exc}") from None
         P, I64, INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
         dll.sph_matmult_have_avx512.restype, dll.sph_matmult_have_avx512.argtypes = INT, []
         kernels = ["scalar"] + (["avx512"] if dll.sph_matmult_have_avx512() else [])
@@ -114,11 +117,14 @@ class CompiledProduct:
         if PETSc.IntType != np.int32:
             raise Unavailable(f"PETSc's indices are {np.dtype(PETSc.IntType).itemsize * 8}-bit (the loop reads int32)")
         self.kernel, self._fn = kernel, getattr(dll, f"sph_matmult_{kernel}")
+        self.calls = 0
         self.mat = mat
         self.diag = _Block(*diag)
+        # several ranks: every rank takes part in the ghost scatter (collective), even one whose rows
+        # have no columns of other ranks (an isolated powder sphere); its off-diagonal block is skipped
         self.off = _Block(*off) if off is not None and off[1].size else None
         self.ghost_x = self._scatter = None
-        if self.off is not None:
+        if off is not None:
             x = mat.createVecRight()
             self.ghost_x = PETSc.Vec().createSeq(ghosts.size, comm=PETSc.COMM_SELF)
             index = PETSc.IS().createGeneral(np.asarray(ghosts, dtype=PETSc.IntType), comm=PETSc.COMM_SELF)
@@ -131,6 +137,7 @@ class CompiledProduct:
                  x.ctypes.data, y.ctypes.data, int(add))
 
     def mult(self, x: PETSc.Vec, y: PETSc.Vec):
+        self.calls += 1                       # PETSc's event log does not see this product
         scatter = self._scatter
         if scatter is not None:
             scatter.begin(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
@@ -139,7 +146,8 @@ class CompiledProduct:
             self._run(self.diag, xa, ya, add=False)
             if scatter is not None:
                 scatter.end(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
-                self._run(self.off, self.ghost_x.getArray(readonly=True), ya, add=True)
+                if self.off is not None:
+                    self._run(self.off, self.ghost_x.getArray(readonly=True), ya, add=True)
 
     def agreement(self, comm) -> float:
         """max |y - y_petsc| / max |y_petsc| for a random x (the same on any rank count: by global id)."""
@@ -187,7 +195,8 @@ def choose_product(mode: str, operator, comm, explicit: bool) -> ProductChoice:
         lib_kernels = library()[1]["kernels"]
         kernel = "avx512" if "avx512" in lib_kernels else "scalar"
         if mode == "auto" and kernel != "avx512":
-            raise Unavailable("no AVX-512 on this CPU or compiler: PETSc's MatMult is as fast as the scalar loop")
+            raise Unavailable("no AVX-512 on this CPU or compiler (the scalar loop is not measured faster than "
+                              "PETSc's MatMult): PETSc's MatMult is used")
         product = CompiledProduct(mat, operator.diag_csr, operator.off_csr, operator.ghosts, kernel)
         error = None
     except Unavailable as exc:

@@ -1,11 +1,14 @@
 """The explicit step's compiled product (sphpetsc/matmult.py, run.matmult): the same y = A x as
 PETSc's MatMult on PETSc's own arrays, the same run on 1, 2 and 3 ranks, and a fallback that never
 lets an unexpected storage change a result."""
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from mpi4py import MPI
 
-from conftest import read_run, run_cli
+from conftest import MPIEXEC, ROOT, read_run, run_cli
 from sphpetsc import matmult
 from sphpetsc.scene import load_scene
 from sphpetsc.simulation import set_up
@@ -86,3 +89,14 @@ def test_bad_matmult_value_is_one_line(tmp_path):
                     "--out", tmp_path / "o"], check=2)
     assert "run.matmult" in proc.stderr and "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_a_rank_without_ghost_columns_takes_part_in_the_scatter():
+    """The ghost scatter is collective: a rank whose rows reach no other rank's columns (here rank 0)
+    still joins it, and the product equals PETSc's MatMult on every rank."""
+    proc = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, str(ROOT / "tests" / "matmult_check.py")],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = [s for s in proc.stdout.splitlines() if s.startswith("@@ ")][0].split()
+    assert line[2] == "True" and line[3] == "1"          # rank 0 has no ghosts, rank 1 has
+    assert float(line[1]) <= 1e-15

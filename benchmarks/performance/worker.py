@@ -296,9 +296,14 @@ class Worker:
         names = sorted(set(VEC_OP_BYTES) | NOT_VEC_PASSES | set(OTHER_EVENTS))
         events = {e: PETSc.Log.Event(e) for e in names}
         before = {e: ev.getPerfInfo()["count"] for e, ev in events.items()}
+        product = self.stepper.product
+        calls = getattr(product, "calls", 0)
         self.op_ts(steps)
-        return {e: (ev.getPerfInfo()["count"] - before[e]) / steps for e, ev in events.items()
-                if ev.getPerfInfo()["count"] != before[e]}
+        ops = {e: (ev.getPerfInfo()["count"] - before[e]) / steps for e, ev in events.items()
+               if ev.getPerfInfo()["count"] != before[e]}
+        if hasattr(product, "calls"):         # the solver's compiled product: a MatMult the log does not see
+            ops["MatMult"] = ops.get("MatMult", 0) + (product.calls - calls) / steps
+        return ops
 
     def op_traffic(self, steps=3):
         """Bytes of one MatMult and one TS step, per rank and in all (see _matmult_traffic and
