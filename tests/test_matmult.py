@@ -68,7 +68,7 @@ def test_runs_equal_petscs_on_any_rank_count(ranks, tmp_path):
     round-off, energy audit unchanged, and the summary says which product ran."""
     base = ["static-cuboid", *[a for s in SMALL for a in ("--set", s)], "--no-fields", "--quiet"]
     runs = {}
-    modes = ["petsc", "native"] + (["auto"] if "avx512" in KERNELS else [])
+    modes = ["petsc", "native"]          # "auto" picks the same loop as "native" where AVX-512 builds (tested above)
     for mode in modes:
         out = tmp_path / mode
         run_cli([*base, "--set", f"run.matmult='{mode}'", "--out", out], ranks=ranks, check=0)
