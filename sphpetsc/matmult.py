@@ -18,8 +18,8 @@ portable scalar form without AVX-512; "petsc": PETSc's MatMult).  Before it is u
 against PETSc's MatMult on a random vector (within 1e-12 of max |y|); a mismatch falls back to
 PETSc with a warning, so an unexpected storage never changes a result.
 
-The library is compiled once per source, compiler and flags (``-O3 -march=native``) into the user's
-cache folder, written under a temporary name and renamed, so ranks starting at once do not race.
+The library is compiled once per source, compiler, flags (``-O3 -march=native``) and CPU into the
+user's cache folder, written under a temporary name and renamed, so ranks starting at once do not race.
 """
 
 from __future__ import annotations
@@ -69,12 +69,24 @@ def cache_folder() -> Path:
 _LIBRARY = None
 
 
+def cpu_identity() -> str:
+    """What -march=native depends on: the CPU's model and instruction-set flags (a home folder shared
+    by the nodes of a cluster must not hand one CPU's library to another)."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        keep = [ln for ln in lines if ln.startswith(("model name", "flags", "Features", "CPU part"))]
+        return "\n".join(dict.fromkeys(keep))            # the first CPU's lines (all CPUs alike)
+    except OSError:
+        import platform
+        return f"{platform.machine()} {platform.processor()}"
+
+
 def library():
     """(ctypes library, info): matmult.c compiled for this CPU, cached (built on the first call)."""
     global _LIBRARY
     if _LIBRARY is None:
         cc = compiler()
-        key = hashlib.sha256(SOURCE.read_bytes() + " ".join([cc, *FLAGS]).encode()).hexdigest()[:16]
+        key = hashlib.sha256(SOURCE.read_bytes() + " ".join([cc, *FLAGS, cpu_identity()]).encode()).hexdigest()[:16]
         lib = cache_folder() / f"libsphpetsc-matmult-{key}.so"
         try:
             if not lib.exists():
