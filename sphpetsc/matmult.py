@@ -27,6 +27,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import sys
@@ -77,7 +78,6 @@ def cpu_identity() -> str:
         keep = [ln for ln in lines if ln.startswith(("model name", "flags", "Features", "CPU part"))]
         return "\n".join(dict.fromkeys(keep))            # the first CPU's lines (all CPUs alike)
     except OSError:
-        import platform
         return f"{platform.machine()} {platform.processor()}"
 
 
