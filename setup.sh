@@ -145,6 +145,19 @@ if have "import importlib.metadata as m; m.version('petsc')" && { [ ! -f "$VENV_
     say "the installed PETSc was built otherwise: reinstalling petsc and petsc4py"
     "$PY" -m pip uninstall -y -q petsc4py petsc >/dev/null 2>&1 || true
 fi
+# A PETSc wheel links the MPI library of the venv it was built in by absolute path (its RUNPATH, from
+# mpicc): a wheel cached by another clone whose venv has since gone installs but cannot load.  Such
+# an install, and the cached wheels it came from, are dropped and PETSc is built again here.
+petsc_unloadable() {
+    local lib
+    lib=$("$PY" -c "import petsc, glob, os; print(' '.join(glob.glob(os.path.join(petsc.get_petsc_dir(), 'lib', 'libpetsc.so.*'))))" 2>/dev/null) || return 1
+    [ -n "$lib" ] && { ldd $lib 2>/dev/null || true; } | grep -q "not found"
+}
+if petsc_unloadable; then
+    say "the installed PETSc links a library that is gone (a wheel built by another clone's venv): rebuilding it"
+    drop_cached_wheels
+    "$PY" -m pip uninstall -y -q petsc4py petsc >/dev/null 2>&1 || true
+fi
 
 build_petsc() {   # $1: native | portable
     local copt=$NATIVE_COPT
@@ -175,6 +188,7 @@ if ! have "import petsc4py, sys; sys.exit(petsc4py.__version__ != '$PETSC_VERSIO
         env CFLAGS="$PETSC4PY_CFLAGS" "$PY" -m pip install -v --no-build-isolation "petsc4py==$PETSC_VERSION" \
         || die_log "$VENV/petsc4py-build.log" "building petsc4py failed"
 fi
+petsc_unloadable && die "the PETSc just installed cannot find the libraries it links (ldd on its libpetsc.so says what is missing)"
 echo "$KEY" >"$VENV_STAMP"
 
 # 5. The project, editable, with its test extras.
