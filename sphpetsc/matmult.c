@@ -4,6 +4,9 @@
  *     y  = A x     (add == 0: the diagonal block, the rows' own columns)
  *     y += A x     (add == 1: the off-diagonal block, over the ghost values)
  *
+ * and, when q is not NULL, then y += q (the explicit step's source, added in the last pass so that
+ * y = (A x) + q rounds as the product followed by PETSc's VecAXPY does, one pass over y fewer).
+ *
  * for a CSR block with int32 row offsets ia, column indices ja and double values a.  Each row's sum
  * is accumulated in double, in the order of its stored entries.
  *
@@ -32,7 +35,8 @@
 int sph_matmult_have_avx512(void) { return HAVE_AVX512; }
 
 void sph_matmult_scalar(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja,
-                        const double *restrict a, const double *restrict x, double *restrict y, int add)
+                        const double *restrict a, const double *restrict x, double *restrict y, int add,
+                        const double *restrict q)
 {
     for (int64_t i = 0; i < n; i++) {
         double s = 0.0;
@@ -45,35 +49,52 @@ void sph_matmult_scalar(int64_t n, const int32_t *restrict ia, const int32_t *re
         }
         for (; k < end; k++)
             s += a[k] * x[ja[k]];
-        y[i] = add ? y[i] + s : s;
+        s = add ? y[i] + s : s;
+        y[i] = q ? s + q[i] : s;
     }
 }
 
 #if HAVE_AVX512
-void sph_matmult_avx512(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja,
-                        const double *restrict a, const double *restrict x, double *restrict y, int add)
+static inline double row_avx512(int64_t i, const int32_t *restrict ia, const int32_t *restrict ja,
+                                const double *restrict a, const double *restrict x)
 {
-    for (int64_t i = 0; i < n; i++) {
-        int32_t k = ia[i], end = ia[i + 1];
-        __m512d s0 = _mm512_setzero_pd(), s1 = _mm512_setzero_pd();
-        for (; k + 16 <= end; k += 16) {
-            _mm_prefetch((const char *)(a + k + PREFETCH), _MM_HINT_T0);
-            _mm_prefetch((const char *)(a + k + PREFETCH + 8), _MM_HINT_T0);
-            _mm_prefetch((const char *)(ja + k + PREFETCH), _MM_HINT_T0);
-            __m256i i0 = _mm256_loadu_si256((const __m256i *)(ja + k));
-            __m256i i1 = _mm256_loadu_si256((const __m256i *)(ja + k + 8));
-            s0 = _mm512_fmadd_pd(_mm512_loadu_pd(a + k), _mm512_i32gather_pd(i0, x, 8), s0);
-            s1 = _mm512_fmadd_pd(_mm512_loadu_pd(a + k + 8), _mm512_i32gather_pd(i1, x, 8), s1);
+    int32_t k = ia[i], end = ia[i + 1];
+    __m512d s0 = _mm512_setzero_pd(), s1 = _mm512_setzero_pd();
+    for (; k + 16 <= end; k += 16) {
+        _mm_prefetch((const char *)(a + k + PREFETCH), _MM_HINT_T0);
+        _mm_prefetch((const char *)(a + k + PREFETCH + 8), _MM_HINT_T0);
+        _mm_prefetch((const char *)(ja + k + PREFETCH), _MM_HINT_T0);
+        __m256i i0 = _mm256_loadu_si256((const __m256i *)(ja + k));
+        __m256i i1 = _mm256_loadu_si256((const __m256i *)(ja + k + 8));
+        s0 = _mm512_fmadd_pd(_mm512_loadu_pd(a + k), _mm512_i32gather_pd(i0, x, 8), s0);
+        s1 = _mm512_fmadd_pd(_mm512_loadu_pd(a + k + 8), _mm512_i32gather_pd(i1, x, 8), s1);
+    }
+    for (; k < end; k += 8) {
+        int r = end - k;
+        __mmask8 m = (__mmask8)(r >= 8 ? 0xffu : (0xffu >> (8 - r)));
+        __m256i idx = _mm256_maskz_loadu_epi32(m, ja + k);
+        __m512d v = _mm512_maskz_loadu_pd(m, a + k);
+        s0 = _mm512_fmadd_pd(v, _mm512_mask_i32gather_pd(_mm512_setzero_pd(), m, idx, x, 8), s0);
+    }
+    return _mm512_reduce_add_pd(_mm512_add_pd(s0, s1));
+}
+
+/* The rows in two interleaved halves (row i, then row i + half): two value and index streams in
+ * flight instead of one, since one core's read rate grows with the streams it reads at once (the
+ * bound's fastest reader is a four-stream sum).  Each row's sum is the same as in row order, bit for
+ * bit.  (Three or four streams were slower than two in a trial outside the benchmarks;
+ * benchmarks/results/step_bound.md has this loop's ratio to its read bound.) */
+void sph_matmult_avx512(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja,
+                        const double *restrict a, const double *restrict x, double *restrict y, int add,
+                        const double *restrict q)
+{
+    int64_t half = (n + 1) / 2;
+    for (int64_t i = 0; i < half; i++) {
+        for (int64_t r = i; r < n; r += half) {
+            double s = row_avx512(r, ia, ja, a, x);
+            s = add ? y[r] + s : s;
+            y[r] = q ? s + q[r] : s;
         }
-        for (; k < end; k += 8) {
-            int r = end - k;
-            __mmask8 m = (__mmask8)(r >= 8 ? 0xffu : (0xffu >> (8 - r)));
-            __m256i idx = _mm256_maskz_loadu_epi32(m, ja + k);
-            __m512d v = _mm512_maskz_loadu_pd(m, a + k);
-            s0 = _mm512_fmadd_pd(v, _mm512_mask_i32gather_pd(_mm512_setzero_pd(), m, idx, x, 8), s0);
-        }
-        double s = _mm512_reduce_add_pd(_mm512_add_pd(s0, s1));
-        y[i] = add ? y[i] + s : s;
     }
 }
 #endif

@@ -103,7 +103,7 @@ def library():
         kernels = ["scalar"] + (["avx512"] if dll.sph_matmult_have_avx512() else [])
         for k in kernels:
             fn = getattr(dll, f"sph_matmult_{k}")
-            fn.restype, fn.argtypes = None, [I64, P, P, P, P, P, INT]
+            fn.restype, fn.argtypes = None, [I64, P, P, P, P, P, INT, P]
         _LIBRARY = (dll, {"compiler": cc, "flags": FLAGS, "library": str(lib), "kernels": kernels})
     return _LIBRARY
 
@@ -121,6 +121,8 @@ class _Block:
 
 class CompiledProduct:
     """y = A x for the operator's PETSc Mat, by the compiled loop over its own arrays."""
+
+    fuses_source = True          # mult(x, y, plus=q): the explicit RHS's source added in the product's pass
 
     def __init__(self, mat: PETSc.Mat, diag, off, ghosts: np.ndarray, kernel: str):
         dll, self.build = library()
@@ -144,22 +146,25 @@ class CompiledProduct:
             index.destroy()
             x.destroy()
 
-    def _run(self, block: _Block, x: np.ndarray, y: np.ndarray, add: bool):
+    def _run(self, block: _Block, x: np.ndarray, y: np.ndarray, add: bool, plus: np.ndarray | None = None):
         self._fn(block.rows, block.ia.ctypes.data, block.ja.ctypes.data, block.a.ctypes.data,
-                 x.ctypes.data, y.ctypes.data, int(add))
+                 x.ctypes.data, y.ctypes.data, int(add), None if plus is None else plus.ctypes.data)
 
-    def mult(self, x: PETSc.Vec, y: PETSc.Vec):
+    def mult(self, x: PETSc.Vec, y: PETSc.Vec, plus: PETSc.Vec | None = None):
+        """y = A x, or y = (A x) + plus in the same pass (rounded as MatMult then VecAXPY would)."""
         self.calls += 1                       # PETSc's event log does not see this product
         scatter = self._scatter
+        q = None if plus is None else plus.getArray(readonly=True)
+        last_is_off = scatter is not None and self.off is not None
         if scatter is not None:
             scatter.begin(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
         xa = x.getArray(readonly=True)
         with y as ya:
-            self._run(self.diag, xa, ya, add=False)
+            self._run(self.diag, xa, ya, add=False, plus=None if last_is_off else q)
             if scatter is not None:
                 scatter.end(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
                 if self.off is not None:
-                    self._run(self.off, self.ghost_x.getArray(readonly=True), ya, add=True)
+                    self._run(self.off, self.ghost_x.getArray(readonly=True), ya, add=True, plus=q)
 
     def agreement(self, comm) -> float:
         """max |y - y_petsc| / max |y_petsc| for a random x (the same on any rank count: by global id)."""

@@ -115,6 +115,13 @@ class Stepper:
         self.sources = [t for t in terms if isinstance(t, SourceTerm)]
         self.state_terms = [t for t in terms if isinstance(t, StateTerm)]
         self.wall_coupling = wall_coupling
+        # the audit's wall power is a dot product over the rows the walls couple to (those within the
+        # support of a wall: a few percent of the body), not over every row
+        self._wall_rows = self._wall_weights = None
+        if wall_coupling is not None:
+            weights = wall_coupling.getArray(readonly=True)
+            self._wall_rows = np.flatnonzero(weights)
+            self._wall_weights = weights[self._wall_rows].copy()
         self.wall_source = wall_source
         self._wall_source_power = wall_source.sum() if wall_source is not None else 0.0
         self.ts_type, self.dt, self.explicit = ts_type, dt, explicit_scaled
@@ -227,9 +234,12 @@ class Stepper:
         return self._work
 
     def _rhs(self, ts, t, u, f):                  # explicit: f = M^-1 (L u + S + terms(u))
-        self.product.mult(self._conducted(u), f)
-        if self._source_on:
-            f.axpy(1.0, self.q)
+        if self._source_on and getattr(self.product, "fuses_source", False):   # one pass fewer over f
+            self.product.mult(self._conducted(u), f, plus=self.q)
+        else:
+            self.product.mult(self._conducted(u), f)
+            if self._source_on:
+                f.axpy(1.0, self.q)
         extra = self._state_power(t, u)
         if extra is not None:
             with f as farr:
@@ -305,7 +315,9 @@ class Stepper:
         out = {}
         if self.wall_coupling is not None:
             # wall_coupling (<= 0) . T + the walls' source: the power flowing into the body from the walls
-            out["boundary"] = -(self.wall_coupling.dot(self._conducted(u)) + self._wall_source_power)
+            T = self._conducted(u).getArray(readonly=True)
+            local = float(np.sum(self._wall_weights * T[self._wall_rows]))   # no BLAS: threads
+            out["boundary"] = -(self.comm.allreduce(local) + self._wall_source_power)
         if self.state_terms:
             T = self._rise(u, terms_only=True)
             for term in self.state_terms:

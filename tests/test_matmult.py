@@ -39,6 +39,25 @@ def test_compiled_product_equals_petsc_matmult(kernel):
     assert product.agreement(MPI.COMM_WORLD) <= 1e-14
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_fused_source_rounds_as_matmult_then_axpy(kernel):
+    """mult(x, y, plus=q) (the explicit RHS's source added in the product's own pass) equals the
+    product followed by VecAXPY(1, q) bit for bit, as the RHS computed it before."""
+    sim = simulation()
+    op = sim.problem.operator
+    product = matmult.CompiledProduct(op.mat, op.diag_csr, op.off_csr, op.ghosts, kernel)
+    rng = np.random.default_rng(5)
+    x, q, y, ref = (op.mat.createVecRight(), op.mat.createVecLeft(), op.mat.createVecLeft(),
+                    op.mat.createVecLeft())
+    x.setArray(rng.standard_normal(x.getLocalSize()))
+    q.setArray(rng.standard_normal(q.getLocalSize()) * 1e3)
+    product.mult(x, ref)
+    ref.axpy(1.0, q)
+    product.mult(x, y, plus=q)
+    assert np.array_equal(y.getArray(readonly=True), ref.getArray(readonly=True))
+    assert product.calls == 2
+
+
 def test_auto_uses_the_compiled_loop_for_explicit_schemes_only():
     explicit = simulation()
     expected = "compiled-avx512" if "avx512" in KERNELS else "petsc"

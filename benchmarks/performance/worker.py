@@ -313,9 +313,14 @@ class Worker:
         n, mults = loc["rows"], ops.get("MatMult", 0)
         vec = {e: round(c * VEC_OP_BYTES[e] * n) for e, c in ops.items() if e in VEC_OP_BYTES}
         vec_read = sum(round(c * SCALAR * VEC_OP_RW[e][0] * n) for e, c in ops.items() if e in VEC_OP_RW)
-        loc["ts_step_vec_bytes"] = sum(vec.values())
+        # the solver's compiled product adds the source in its own pass (no VecAXPY in the log): it
+        # reads q once more per product
+        fused = (SCALAR * n * mults if getattr(self.stepper.product, "fuses_source", False)
+                 and self.stepper._source_on else 0)
+        loc["ts_step_fused_source_bytes"] = round(fused)
+        loc["ts_step_vec_bytes"] = sum(vec.values()) + loc["ts_step_fused_source_bytes"]
         loc["ts_step_bytes"] = round(mults * loc["matmult_bytes"]) + loc["ts_step_vec_bytes"]
-        loc["ts_step_read_bytes"] = round(mults * loc["matmult_read_bytes"]) + vec_read
+        loc["ts_step_read_bytes"] = round(mults * loc["matmult_read_bytes"]) + vec_read + round(fused)
         per_rank = self.comm.gather(loc, root=0)
         uncounted = {e: c for e, c in ops.items() if e not in VEC_OP_BYTES and e not in NOT_VEC_PASSES}
         total = None
