@@ -192,7 +192,7 @@ petsc_unloadable && die "the PETSc just installed cannot find the libraries it l
 echo "$KEY" >"$VENV_STAMP"
 
 # 5. The project, editable, with its test extras.
-if ! have 'import sphpetsc, reference_fem, skfem, meshio, gmsh, matplotlib, pytest' \
+if ! have 'import sphpetsc, reference_fem, skfem, meshio, gmsh, matplotlib, pytest, xdist' \
    || [ pyproject.toml -nt "$VENV/.sphpetsc-installed" ]; then
     say "installing sphpetsc (editable) with its test extras"
     "$PY" -m pip install -q -e '.[test]'

@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from benchmarks.performance import bandwidth, suite
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -78,6 +80,7 @@ def test_the_read_ceiling_binds_a_read_dominated_kernel():
     assert not suite.versus_bound([0.95], 10e9, bw, read_bytes=9e9)["beats_bound"]
 
 
+@pytest.mark.alone             # bandwidth and step times measured in one run, compared: the machine to itself
 def test_quick_benchmarks(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.run([sys.executable, "-m", "benchmarks", "--quick", "--results", str(tmp_path)],
@@ -168,6 +171,7 @@ def test_path_step_benchmark_runs_and_records(tmp_path):
     assert (tmp_path / "path_step.md").read_text().count("path / static") == 1
 
 
+@pytest.mark.alone             # no kernel faster than the bandwidth measured in the same run
 def test_step_bound_benchmark_runs_and_records(tmp_path):
     """benchmarks.performance.step_bound at its smoke size (the figures are the 1e6 run's): every
     storage format timed on 1 rank and AIJ/SELL on 2, the bytes as stored, the same temperatures,
