@@ -14,8 +14,9 @@
  * loop below, but it leaves the value and index streams to the hardware prefetcher; the gathers keep
  * that prefetcher from running far enough ahead, and the product reads its 12 bytes per entry at
  * about two thirds of the rate a plain read reaches.  Prefetching the values and indices PREFETCH
- * entries ahead in software takes the 1e6 product from 1.48 to 1.28 times its read bound
- * (benchmarks/results/step_bound.md; 256, 512 and 1024 entries ahead measured the same).
+ * entries ahead in software (256, 512 and 1024 entries ahead measured the same) and reading the rows
+ * as two interleaved halves: the 1e6 product at 1.27 times its read bound against PETSc's 1.50 in the
+ * same rounds (benchmarks/results/step_bound.md).
  *
  * Two loops: AVX-512 gathers (__AVX512F__ and __AVX512VL__, for the masked tail) with two
  * accumulators, and a portable scalar loop (prefetching too), for a compiler or CPU without them. */

@@ -3,8 +3,9 @@
 PETSc's MatMult is the reference and stays the product of every implicit scheme (its KSP and the
 Jacobian need the Mat).  The explicit step spends nearly all its time in one MatMult, and PETSc's
 AIJ product reads its bytes at about two thirds of the machine's read rate; matmult.c prefetches the
-value and index streams in software: the 1e6 product at 1.28 times its read bound against PETSc's 1.48
-in the same rounds (benchmarks/results/step_bound.md).
+value and index streams in software and reads the rows as two interleaved halves: the 1e6 product at
+1.27 times its read bound against PETSc's 1.50 in the same rounds (benchmarks/results/step_bound.md).
+The explicit RHS's source is added in the product's last pass (``mult(x, y, plus=q)``).
 
 The product works on the very arrays PETSc holds (petsc_operator creates the Mat on them without a
 copy), so it costs no memory: the diagonal block as built, the off-diagonal block with the column
