@@ -90,6 +90,7 @@ class StepState:
 
 
 MAX_STEPS = int(np.iinfo(PETSc.IntType).max)    # TS counts its steps in a PetscInt
+SLIVER = 1e-9     # a step within this relative length of what remains to t_out takes all of it
 
 
 class Stepper:
@@ -458,6 +459,12 @@ class Stepper:
         if not continuing:
             ts.setTimeStep(self.dt)     # adaptive schemes restart each segment from the scene's dt
             self._segment_end = t_out
+        # A step that would end a few ulp short of t_out is stretched to it.  PETSc merges only within
+        # 10 machine epsilon at a segment's start, and output times converted through tau are a few ulp
+        # off whole steps; without this the next step is a sliver (seen: 5 steps where 4 reach t_out).
+        remaining, h = t_out - self.state.t, ts.getTimeStep()
+        if h < remaining <= h * (1.0 + SLIVER):
+            ts.setTimeStep(remaining)
         ts.setMaxTime(t_out)
         ts.setMaxSteps(MAX_STEPS if max_steps is None else min(MAX_STEPS, ts.getStepNumber() + max_steps))
         ts.solve(self.u)
