@@ -145,7 +145,19 @@ def distribution_summary(comm, particles, layout, operator) -> dict:
             "received_bytes_per_matmult_total": 8 * comm.allreduce(int(operator.ghost_columns))}
 
 
+def reproducible_vec_ops():
+    """One VecMDot whatever the memory layout.  PETSc's VecMDot takes BLAS gemv when the vectors
+    happen to lie at one stride in memory and its own loop otherwise; which one ran depended on where
+    malloc put the Lanczos basis, so dt_stable changed in its last bits from run to run (the same
+    command: ...034 or ...035).  A user's own -vec_mdot_use_gemv wins.  Before any Vec is created:
+    PETSc reads the option when it creates one, and a duplicate inherits its operations."""
+    opts = PETSc.Options()
+    if not opts.hasName("vec_mdot_use_gemv"):
+        opts.setValue("vec_mdot_use_gemv", "0")
+
+
 def set_up(scene, *, ts_type, comm, allow_unstable=False, progress=None, should_stop=None) -> Simulation:
+    reproducible_vec_ops()
     comm.Barrier()
     clock = [time.perf_counter()]
 
