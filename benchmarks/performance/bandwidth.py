@@ -43,14 +43,16 @@ CFLAGS = ["-O3", "-march=native", "-fno-tree-loop-distribute-patterns", "-fPIC"]
 STREAMING_STORE = re.compile(r"\bv?movnt\w*|\bcall\s+\w*mem(cpy|set|move)")
 
 # name -> (arrays the working set is split into, bytes read, bytes written, per element)
-C_KERNELS = {"c_sum": (1, 8, 0), "c_dot": (2, 16, 0), "c_sum4": (4, 32, 0), "c_copy": (2, 8, 8),
-             "c_triad": (3, 16, 8)}
+C_KERNELS = {"c_sum": (1, 8, 0), "c_dot": (2, 16, 0), "c_sum4": (4, 32, 0), "c_sum2pf": (2, 16, 0),
+             "c_sum4pf": (4, 32, 0), "c_copy": (2, 8, 8), "c_triad": (3, 16, 8)}
 # Every kernel the worker times, with what it does and its bytes per element (the PETSc ones on
 # sequential Vecs over the same buffer; see worker.Worker._bench_kernels).
 KERNELS = {
     "c_sum": "C: s += a[i]; read 8",
     "c_dot": "C: s += a[i] b[i]; read 16",
     "c_sum4": "C: s += a[i] + b[i] + c[i] + d[i] (4 read streams); read 32",
+    "c_sum2pf": "C: s += a[i] + b[i], both prefetched 256 ahead (as the solver's product); read 16",
+    "c_sum4pf": "C: the 4-stream sum, each stream prefetched 256 ahead; read 32",
     "c_copy": "C: a[i] = b[i]; read 8 + write 8 + write-allocate 8",
     "c_triad": "C: a[i] = b[i] + s c[i]; read 16 + write 8 + write-allocate 8",
     "petsc_dot": "PETSc VecDot (BLAS ddot); read 16",
@@ -104,6 +106,8 @@ class CKernels:
         lib.bench_sum.restype, lib.bench_sum.argtypes = D, [P, S]
         lib.bench_dot.restype, lib.bench_dot.argtypes = D, [P, P, S]
         lib.bench_sum4.restype, lib.bench_sum4.argtypes = D, [P, P, P, P, S]
+        lib.bench_sum2pf.restype, lib.bench_sum2pf.argtypes = D, [P, P, S]
+        lib.bench_sum4pf.restype, lib.bench_sum4pf.argtypes = D, [P, P, P, P, S]
         lib.bench_copy.restype, lib.bench_copy.argtypes = None, [P, P, S]
         lib.bench_triad.restype, lib.bench_triad.argtypes = None, [P, P, P, D, S]
         self.lib = lib
@@ -138,6 +142,10 @@ class CKernels:
             lib.bench_dot(p[0], p[1], m)
         elif name == "c_sum4":
             lib.bench_sum4(p[0], p[1], p[2], p[3], m)
+        elif name == "c_sum2pf":
+            lib.bench_sum2pf(p[0], p[1], m)
+        elif name == "c_sum4pf":
+            lib.bench_sum4pf(p[0], p[1], p[2], p[3], m)
         elif name == "c_copy":
             lib.bench_copy(p[0], p[1], m)
         else:
