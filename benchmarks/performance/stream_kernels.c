@@ -48,28 +48,6 @@ double bench_dot(const double *restrict a, const double *restrict b, size_t n)
     return t;
 }
 
-/* Four read streams at once: one core's read rate grows with the streams in flight (a dot
- * reads faster than a sum), and a MatMult reads three (values, column indices, x). */
-double bench_sum4(const double *restrict a, const double *restrict b, const double *restrict c,
-                  const double *restrict d, size_t n)
-{
-    double s[LANES] = {0};
-    size_t i = 0;
-    for (; i + LANES / 4 <= n; i += LANES / 4)
-        for (int j = 0; j < LANES / 4; j++) {
-            s[j] += a[i + j];
-            s[j + 8] += b[i + j];
-            s[j + 16] += c[i + j];
-            s[j + 24] += d[i + j];
-        }
-    double t = 0.0;
-    for (; i < n; i++)
-        t += a[i] + b[i] + c[i] + d[i];
-    for (int j = 0; j < LANES; j++)
-        t += s[j];
-    return t;
-}
-
 void bench_copy(double *restrict a, const double *restrict b, size_t n)
 {
     for (size_t i = 0; i < n; i++)
@@ -110,16 +88,21 @@ double bench_sum2pf(const double *restrict a, const double *restrict b, size_t n
     return t;
 }
 
-double bench_sum4pf(const double *restrict a, const double *restrict b, const double *restrict c,
-                    const double *restrict d, size_t n)
+/* Four read streams at once: one core's read rate grows with the streams in flight (a dot
+ * reads faster than a sum), and a MatMult reads three (values, column indices, x).  ``prefetch`` is a
+ * constant at each call, so each kernel compiles without the other's branch. */
+static inline double sum4(const double *restrict a, const double *restrict b, const double *restrict c,
+                          const double *restrict d, size_t n, const int prefetch)
 {
     double s[LANES] = {0};
     size_t i = 0;
     for (; i + LANES / 4 <= n; i += LANES / 4) {
-        __builtin_prefetch(a + i + PF, 0, 3);
-        __builtin_prefetch(b + i + PF, 0, 3);
-        __builtin_prefetch(c + i + PF, 0, 3);
-        __builtin_prefetch(d + i + PF, 0, 3);
+        if (prefetch) {
+            __builtin_prefetch(a + i + PF, 0, 3);
+            __builtin_prefetch(b + i + PF, 0, 3);
+            __builtin_prefetch(c + i + PF, 0, 3);
+            __builtin_prefetch(d + i + PF, 0, 3);
+        }
         for (int j = 0; j < LANES / 4; j++) {
             s[j] += a[i + j];
             s[j + 8] += b[i + j];
@@ -133,4 +116,16 @@ double bench_sum4pf(const double *restrict a, const double *restrict b, const do
     for (int j = 0; j < LANES; j++)
         t += s[j];
     return t;
+}
+
+double bench_sum4(const double *restrict a, const double *restrict b, const double *restrict c,
+                  const double *restrict d, size_t n)
+{
+    return sum4(a, b, c, d, n, 0);
+}
+
+double bench_sum4pf(const double *restrict a, const double *restrict b, const double *restrict c,
+                    const double *restrict d, size_t n)
+{
+    return sum4(a, b, c, d, n, 1);
 }
