@@ -14,9 +14,11 @@
  * loop below, but it leaves the value and index streams to the hardware prefetcher; the gathers keep
  * that prefetcher from running far enough ahead, and the product reads its 12 bytes per entry at
  * about two thirds of the rate a plain read reaches.  Prefetching the values and indices PREFETCH
- * entries ahead in software (256, 512 and 1024 entries ahead measured the same) and reading the rows
- * as two interleaved halves: the 1e6 product at 1.27 times its read bound against PETSc's 1.50 in the
- * same rounds (benchmarks/results/step_bound.md).
+ * entries ahead in software (256, 512 and 1024 entries ahead measured the same): the 1e6 product at
+ * 1.28 times its read bound against PETSc's 1.44 in session 7's rounds.  (Reading the rows as two
+ * interleaved halves, two streams in flight, gave 1.27 against 1.50 in benchmarks/results/step_bound.md,
+ * but in cache it read faster than every reader of the bound, intermittently: reverted until the bound
+ * has a reader that fast.)
  *
  * Two loops: AVX-512 gathers (__AVX512F__ and __AVX512VL__, for the masked tail) with two
  * accumulators, and a portable scalar loop (prefetching too), for a compiler or CPU without them. */
@@ -80,22 +82,14 @@ static inline double row_avx512(int64_t i, const int32_t *restrict ia, const int
     return _mm512_reduce_add_pd(_mm512_add_pd(s0, s1));
 }
 
-/* The rows in two interleaved halves (row i, then row i + half): two value and index streams in
- * flight instead of one, since one core's read rate grows with the streams it reads at once (the
- * bound's fastest reader is a four-stream sum).  Each row's sum is the same as in row order, bit for
- * bit.  (Three or four streams were slower than two in a trial outside the benchmarks;
- * benchmarks/results/step_bound.md has this loop's ratio to its read bound.) */
 void sph_matmult_avx512(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja,
                         const double *restrict a, const double *restrict x, double *restrict y, int add,
                         const double *restrict q)
 {
-    int64_t half = (n + 1) / 2;
-    for (int64_t i = 0; i < half; i++) {
-        for (int64_t r = i; r < n; r += half) {
-            double s = row_avx512(r, ia, ja, a, x);
-            s = add ? y[r] + s : s;
-            y[r] = q ? s + q[r] : s;
-        }
+    for (int64_t r = 0; r < n; r++) {
+        double s = row_avx512(r, ia, ja, a, x);
+        s = add ? y[r] + s : s;
+        y[r] = q ? s + q[r] : s;
     }
 }
 #endif

@@ -3,8 +3,9 @@
 PETSc's MatMult is the reference and stays the product of every implicit scheme (its KSP and the
 Jacobian need the Mat).  The explicit step spends nearly all its time in one MatMult, and PETSc's
 AIJ product reads its bytes at about two thirds of the machine's read rate; matmult.c prefetches the
-value and index streams in software and reads the rows as two interleaved halves: the 1e6 product at
-1.27 times its read bound against PETSc's 1.50 in the same rounds (benchmarks/results/step_bound.md).
+value and index streams in software (the 1e6 product at 1.28 times its read bound against PETSc's 1.44
+in session 7's step_bound rounds; matmult.c says why the two-stream form measured in
+benchmarks/results/step_bound.md was reverted).
 The explicit RHS's source is added in the product's last pass (``mult(x, y, plus=q)``).
 
 The product works on the very arrays PETSc holds (petsc_operator creates the Mat on them without a
