@@ -8,9 +8,13 @@ The whole body is never held by one rank (except for the powder layer, below).  
 2. **Ownership.**  Each cell's key is its Morton (Z-order) code on the lattice, relative to the
    body's lowest cell (an allreduce).  Splitter keys that give every rank round(r N / P) rows are
    found by bisection on the key (64 allreduces of P - 1 counts), and each cell is sent to its
-   owner (one alltoall).  A rank sorts what it owns by key: its rows are rstart + 0..n_local-1, so
-   the numbering is the global Morton order whatever the number of ranks, and equals the one of
-   partition.make_layout over the whole body.
+   owner (one alltoall).  A rank sorts what it owns by key: the particle's global id is rstart +
+   its place in that order, so the ids are the global Morton order whatever the number of ranks
+   (those of partition.make_layout over the whole body), and outputs, merges and checkpoints key on
+   them.  The PETSc rows of the rank (rstart + 0..n_local-1) number the same cells lexicographically
+   instead (x fastest, then y, then z): a row's columns then form runs of consecutive columns along
+   x, which the explicit step's product reads as runs (sphpetsc/matmult.c).  Ownership, shares and
+   ids do not depend on it; only the order of the rows inside a rank does.
 3. **Halo.**  The owned positions are binned into cells of side R = 2h (the support); a particle
    within R of an owned one lies in one of the 27 bins around it.  Each rank asks every rank whose
    box reaches its bins for the particles in them (one alltoall of bin lists, one of particles);
@@ -48,9 +52,12 @@ KEY_BITS = 21                  # per axis: lattices up to 2 097 152 cells along 
 
 @dataclass(frozen=True)
 class LocalLayout:
-    """This rank's rows of the global Morton numbering, over the local particles (owned rows first,
-    in row order, then the halo): the same interface as partition.Layout."""
-    row_of: np.ndarray       # (n local particles,) global row, -1 for walls
+    """This rank's share of the global Morton numbering, over the local particles (owned rows first,
+    in row order, then the halo): the same interface as partition.Layout.  The rows rstart..rend-1
+    number the owned cells x fastest (then y, then z), so a row's columns run along x (the product's
+    runs, sphpetsc/matmult.c); ``ids`` are their global Morton ids, the key of every output."""
+    row_of: np.ndarray       # (n local particles,) global PETSc row (the owner's), -1 for walls
+    ids: np.ndarray          # (n_local,) global Morton ids of the owned particles, row order
     ranges: tuple            # ((start, end), ...) per rank
     rank: int
     n_wall_global: int       # wall particles of the whole body (the summary's count)
@@ -78,8 +85,9 @@ class LocalLayout:
 
     @property
     def owned_ids(self) -> np.ndarray:
-        """Global ids (= global rows) of the owned particles."""
-        return np.arange(self.rstart, self.rend)
+        """Global Morton ids of the owned particles, in row order (a permutation of rstart..rend-1:
+        not the rows, which run x fastest)."""
+        return self.ids
 
     @property
     def is_local(self) -> bool:
@@ -122,13 +130,14 @@ def _owner(splitters: np.ndarray, keys: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _Owned:
-    cell: np.ndarray    # (n_local, 3) cell centres, row order
+    cell: np.ndarray    # (n_local, 3) cell centres, row order (x fastest, then y, then z)
     q: np.ndarray       # (n_local, 3) integer lattice coordinates (relative to the body's lowest cell)
-    keys: np.ndarray    # (n_local,) sorted
+    keys: np.ndarray    # (n_local,) Morton keys, row order
+    ids: np.ndarray     # (n_local,) global Morton ids: rstart + place in the rank's key order
 
 
 def _own_cells(scene, comm) -> tuple[_Owned, np.ndarray, np.ndarray, tuple, tuple]:
-    """Steps 1 and 2: this rank's rows, in global Morton order."""
+    """Steps 1 and 2: this rank's cells, ids in global Morton order, rows x fastest."""
     dx = scene.dx
     cells, warnings = body_cells_share(scene, comm.rank, comm.size)
     lo = cells.min(axis=0) if cells.shape[0] else np.full(3, np.inf)
@@ -149,11 +158,16 @@ def _own_cells(scene, comm) -> tuple[_Owned, np.ndarray, np.ndarray, tuple, tupl
     del incoming
     q = np.rint((mine - origin) / dx).astype(np.int64)
     keys = morton_keys(q)
-    order = np.argsort(keys)
+    by_key = np.argsort(keys)
     counts = comm.allgather(int(mine.shape[0]))
     starts = np.concatenate([[0], np.cumsum(counts)])
     ranges = tuple((int(starts[r]), int(starts[r + 1])) for r in range(comm.size))
-    return _Owned(cell=mine[order], q=q[order], keys=keys[order]), origin, splitters, ranges, warnings
+    # the id: rstart + the place in the key order; the rows: x fastest, z slowest (cells distinct)
+    place = np.empty(by_key.size, dtype=np.int64)
+    place[by_key] = np.arange(by_key.size)
+    rows = np.lexsort((q[:, 0], q[:, 1], q[:, 2]))
+    own = _Owned(cell=mine[rows], q=q[rows], keys=keys[rows], ids=int(starts[comm.rank]) + place[rows])
+    return own, origin, splitters, ranges, warnings
 
 
 def _bins(x: np.ndarray, lo: np.ndarray, size: float, shape: np.ndarray) -> np.ndarray:
@@ -261,7 +275,7 @@ def build_local(scene, comm) -> tuple[Particles, LocalLayout]:
     x_own = own.cell.copy()
     if scene.particles.jitter > 0:
         x_own += cell_jitter(own.q, scene.particles.seed) * scene.particles.jitter * dx
-    rows_own = rstart + np.arange(n_local)
+    rows_own = rstart + np.arange(n_local)        # the halo replies send these: the owner's rows
     halo_rows, halo_cell, halo_x, halo_keys, box, tree = _halo(comm, own, x_own, rows_own, radius)
     wall_ijk, wall_cell = _walls(scene, tree, box, radius)
     cell = np.vstack([own.cell, halo_cell, wall_cell])
@@ -276,4 +290,5 @@ def build_local(scene, comm) -> tuple[Particles, LocalLayout]:
     particles = Particles(x=x, cell=cell, wall=wall, volume=np.full(x.shape[0], dx ** 3), rho=rho, cp=cp, k=k,
                           dx=dx, warnings=warnings, wall_temperature=wall_temperature, wall_mirror=mirror)
     row_of = np.concatenate([rows_own, halo_rows, np.full(wall_cell.shape[0], -1, dtype=np.int64)])
-    return particles, LocalLayout(row_of=row_of, ranges=ranges, rank=comm.rank, n_wall_global=wall_count(scene))
+    return particles, LocalLayout(row_of=row_of, ids=own.ids, ranges=ranges, rank=comm.rank,
+                                  n_wall_global=wall_count(scene))

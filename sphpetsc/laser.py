@@ -317,9 +317,10 @@ class ColumnNormalised:
         return float(out.sum())
 
 
-def column_deposition(deposition, lateral_all, reached_all, comm, owned_mask_ids):
+def column_deposition(deposition, lateral_all, reached_all, comm, owned_rows):
     """Build ColumnNormalised from the lateral cell coordinates of all solid particles (every rank
-    holds them) and which of them the beam reaches (gathered)."""
+    holds them, gathered in global row order) and which of them the beam reaches; ``owned_rows``
+    are this rank's places in those arrays (its rows rstart..rend-1, not its ids)."""
     dx = deposition.dx
     # relative to the lattice corner: column centres at half-integer multiples of dx would round
     # half-to-even and merge neighbouring columns (even lattices)
@@ -337,4 +338,4 @@ def column_deposition(deposition, lateral_all, reached_all, comm, owned_mask_ids
     np.add.at(centre, col_all[reached_all], lateral_all[reached_all])
     centre /= np.maximum(count, 1)[:, None]
     ideal = Deposition(lateral=centre[ideal_col], depth=(k + 0.5) * dx, dx=dx, nodes=deposition.nodes)
-    return ColumnNormalised(deposition, col_all[owned_mask_ids], ideal, ideal_col, n_col, comm)
+    return ColumnNormalised(deposition, col_all[owned_rows], ideal, ideal_col, n_col, comm)

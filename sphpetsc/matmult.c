@@ -21,10 +21,14 @@
  * has a reader that fast.)
  *
  * Two loops: AVX-512 gathers (__AVX512F__ and __AVX512VL__, for the masked tail) with two
- * accumulators, and a portable scalar loop (prefetching too), for a compiler or CPU without them. */
+ * accumulators, and a portable scalar loop (prefetching too), for a compiler or CPU without them.
+ * Rows of the frequent patterns (sph_row_patterns below) take the loops that sphpetsc/row_patterns.py
+ * generates and appends to this file: masked vector loads of x instead of gathers. */
 
 #include <stddef.h>
 #include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
 
 #define PREFETCH 256
 
@@ -93,3 +97,82 @@ void sph_matmult_avx512(int64_t n, const int32_t *restrict ia, const int32_t *re
     }
 }
 #endif
+
+/* Row patterns (sphpetsc/row_patterns.py generates a loop for the most frequent ones).  A row's
+ * pattern is its runs of consecutive columns, each cut at 8 entries: run j is (koff_j, len_j), the
+ * row's entries koff_j .. koff_j + len_j - 1 have columns ja[koff_j] + 0 .. len_j - 1.  Two rows
+ * with the same pattern have the same length and differ only in where their runs start, so one
+ * straight-line loop (a masked vector load of x per run instead of a gather) serves both.
+ *
+ * pattern[i] = the pattern id of row i, ids in order of first appearance, at most cap of them (-1:
+ * a row whose pattern did not fit the table, or longer than 65535 entries); start[p] .. start[p + 1]
+ * are its runs in runs[], each koff | len << 16; count[p] the rows with it.  Returns the number of
+ * patterns, or -1 when a work array cannot be allocated. */
+static uint64_t pattern_hash(const uint32_t *r, int64_t m)
+{
+    uint64_t h = 1469598103934665603ull ^ (uint64_t)m;
+    for (int64_t t = 0; t < m; t++)
+        h = (h ^ r[t]) * 1099511628211ull;
+    return h | 1u;                                       /* 0 marks an empty slot */
+}
+
+int64_t sph_row_patterns(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja, int32_t *restrict pattern,
+                         int32_t cap, int32_t *restrict start, uint32_t *restrict runs, int64_t cap_runs,
+                         int64_t *restrict count)
+{
+    int64_t slots = 1;
+    while (slots < 4 * (int64_t)cap)
+        slots <<= 1;
+    uint64_t *hkey = calloc((size_t)slots, sizeof *hkey);
+    int32_t *hval = malloc((size_t)slots * sizeof *hval);
+    uint32_t *row = malloc(65536 * sizeof *row);
+    if (!hkey || !hval || !row) {
+        free(hkey); free(hval); free(row);
+        return -1;
+    }
+    int32_t np = 0;
+    int64_t nr = 0;
+    start[0] = 0;
+    for (int64_t i = 0; i < n; i++) {
+        int32_t k0 = ia[i], end = ia[i + 1];
+        pattern[i] = -1;
+        if (end - k0 > 65535)
+            continue;
+        int64_t m = 0;
+        for (int32_t k = k0; k < end;) {
+            int32_t len = 1;
+            while (k + len < end && len < 8 && ja[k + len] == ja[k] + len)
+                len++;
+            row[m++] = (uint32_t)(k - k0) | ((uint32_t)len << 16);
+            k += len;
+        }
+        uint64_t h = pattern_hash(row, m);
+        int64_t slot = (int64_t)(h & (uint64_t)(slots - 1));
+        int32_t found = -1;
+        while (hkey[slot]) {
+            if (hkey[slot] == h) {
+                int32_t p = hval[slot];
+                if (start[p + 1] - start[p] == m && !memcmp(runs + start[p], row, (size_t)m * sizeof *row)) {
+                    found = p;
+                    break;
+                }
+            }
+            slot = (slot + 1) & (slots - 1);
+        }
+        if (found < 0) {
+            if (np >= cap || nr + m > cap_runs)
+                continue;
+            found = np++;
+            memcpy(runs + nr, row, (size_t)m * sizeof *row);
+            nr += m;
+            start[found + 1] = (int32_t)nr;
+            count[found] = 0;
+            hkey[slot] = h;
+            hval[slot] = found;
+        }
+        pattern[i] = found;
+        count[found]++;
+    }
+    free(hkey); free(hval); free(row);
+    return np;
+}

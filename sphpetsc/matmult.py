@@ -2,14 +2,20 @@
 
 PETSc's MatMult is the reference and stays the product of every implicit scheme (its KSP and the
 Jacobian need the Mat).  The explicit step spends nearly all its time in one MatMult, and PETSc's
-AIJ product reads its bytes at about two thirds of the machine's read rate; matmult.c prefetches the
-value and index streams in software (the 1e6 product at 1.28 times its read bound against PETSc's 1.44
-in session 7's step_bound rounds; matmult.c says why the two-stream form measured in
-benchmarks/results/step_bound.md was reverted).
+AIJ product gathers x eight entries at a time: on the machines measured, the gathers, not memory,
+set its pace (benchmarks/results/step_bound.md).  Two loops here:
+
+* rows by pattern (row_patterns.py): the set-up numbers a rank's rows x fastest (distribute.py),
+  so most rows share one of a few patterns of runs of consecutive columns; a loop generated and
+  compiled for each frequent pattern reads x with one masked vector load per run instead of
+  gathers.  The other rows, and the off-diagonal block, take
+* the gather loop (matmult.c): AVX-512 gathers with the value and index streams prefetched in
+  software (matmult.c says why the two-stream form was reverted), or its portable scalar form.
+
 The explicit RHS's source is added in the product's last pass (``mult(x, y, plus=q)``).
 
 The product works on the very arrays PETSc holds (petsc_operator creates the Mat on them without a
-copy), so it costs no memory: the diagonal block as built, the off-diagonal block with the column
+copy), so it costs no memory but one byte per row (its pattern): the diagonal block as built, the off-diagonal block with the column
 indices PETSc renumbered in place to its ghost numbering (the sorted distinct columns of other
 ranks, ``Operator.ghosts``), and a scatter of those ghost values.  Like MPIAIJ's MatMult: start the
 ghost scatter, multiply the diagonal block, finish the scatter, add the off-diagonal block.
@@ -20,8 +26,9 @@ portable scalar form without AVX-512; "petsc": PETSc's MatMult).  Before it is u
 against PETSc's MatMult on a random vector (within 1e-12 of max |y|); a mismatch falls back to
 PETSc with a warning, so an unexpected storage never changes a result.
 
-The library is compiled once per source, compiler, flags (``-O3 -march=native``) and CPU into the
-user's cache folder, written under a temporary name and renamed, so ranks starting at once do not race.
+The libraries (matmult.c; matmult.c with an operator's pattern loops) are compiled once per source,
+compiler, flags (``-O3 -march=native``) and CPU into the user's cache folder, written under a
+temporary name and renamed, so ranks starting at once do not race.
 """
 
 from __future__ import annotations
@@ -40,6 +47,8 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
+
+from . import row_patterns
 
 SOURCE = Path(__file__).with_name("matmult.c")
 FLAGS = ["-O3", "-march=native", "-fPIC", "-shared"]
@@ -83,31 +92,68 @@ def cpu_identity() -> str:
         return f"{platform.machine()} {platform.processor()}"
 
 
+def _compiled(text: str, stem: str) -> ctypes.CDLL:
+    """The C source ``text`` built for this CPU and loaded, cached by the source, the compiler, the
+    flags and the CPU (written under a temporary name and renamed: ranks may build it at once)."""
+    cc = compiler()
+    key = hashlib.sha256(text.encode() + " ".join([cc, *FLAGS, cpu_identity()]).encode()).hexdigest()[:16]
+    lib = cache_folder() / f"{stem}-{key}.so"
+    try:
+        if not lib.exists():
+            src = Path(f"{lib}.{os.getpid()}.c")
+            src.write_text(text)
+            tmp = f"{lib}.{os.getpid()}.tmp"
+            try:
+                proc = subprocess.run([cc, *FLAGS, "-o", tmp, str(src)], capture_output=True, text=True)
+            finally:
+                src.unlink(missing_ok=True)
+            if proc.returncode != 0:
+                raise Unavailable(f"{cc} could not build {stem}: {proc.stderr.strip().splitlines()[-1:]}")
+            os.replace(tmp, lib)
+        return ctypes.CDLL(str(lib))
+    except OSError as exc:
+        raise Unavailable(f"the compiled product could not be built or loaded: {exc}") from None
+
+
+_P, _I64, _INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+_ARGS = [_I64, _P, _P, _P, _P, _P, _INT, _P]          # n, ia, ja, a, x, y, add, q
+
+
 def library():
     """(ctypes library, info): matmult.c compiled for this CPU, cached (built on the first call)."""
     global _LIBRARY
     if _LIBRARY is None:
-        cc = compiler()
-        key = hashlib.sha256(SOURCE.read_bytes() + " ".join([cc, *FLAGS, cpu_identity()]).encode()).hexdigest()[:16]
-        lib = cache_folder() / f"libsphpetsc-matmult-{key}.so"
-        try:
-            if not lib.exists():
-                tmp = f"{lib}.{os.getpid()}.tmp"
-                proc = subprocess.run([cc, *FLAGS, "-o", tmp, str(SOURCE)], capture_output=True, text=True)
-                if proc.returncode != 0:
-                    raise Unavailable(f"{cc} could not build {SOURCE.name}: {proc.stderr.strip().splitlines()[-1:]}")
-                os.replace(tmp, lib)
-            dll = ctypes.CDLL(str(lib))
-        except OSError as exc:
-            raise Unavailable(f"the compiled product could not be built or loaded: {exc}") from None
-        P, I64, INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
-        dll.sph_matmult_have_avx512.restype, dll.sph_matmult_have_avx512.argtypes = INT, []
+        dll = _compiled(SOURCE.read_text(), "libsphpetsc-matmult")
+        dll.sph_matmult_have_avx512.restype, dll.sph_matmult_have_avx512.argtypes = _INT, []
         kernels = ["scalar"] + (["avx512"] if dll.sph_matmult_have_avx512() else [])
         for k in kernels:
             fn = getattr(dll, f"sph_matmult_{k}")
-            fn.restype, fn.argtypes = None, [I64, P, P, P, P, P, INT, P]
-        _LIBRARY = (dll, {"compiler": cc, "flags": FLAGS, "library": str(lib), "kernels": kernels})
+            fn.restype, fn.argtypes = None, _ARGS
+        _LIBRARY = (dll, {"compiler": compiler(), "flags": FLAGS, "kernels": kernels})
     return _LIBRARY
+
+
+KEEP_PATTERN_LIBRARIES = 64      # the cache keeps the most recently built ones (one per pattern set)
+
+
+def _prune(stem: str, keep: int):
+    """Drop all but the ``keep`` newest cached libraries named stem-*.so (a user running many sizes
+    would otherwise collect one per pattern set); a library in use stays mapped if removed."""
+    try:
+        libs = sorted(cache_folder().glob(f"{stem}-*.so"), key=lambda p: p.stat().st_mtime, reverse=True)
+        for old in libs[keep:]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+def pattern_loop(patterns: tuple):
+    """matmult.c with row_patterns' loops for ``patterns``: its ``sph_matmult_patterns``."""
+    _prune("libsphpetsc-patterns", KEEP_PATTERN_LIBRARIES)
+    dll = _compiled(SOURCE.read_text() + row_patterns.source(patterns), "libsphpetsc-patterns")
+    fn = dll.sph_matmult_patterns
+    fn.restype, fn.argtypes = None, _ARGS + [_P]
+    return dll, fn
 
 
 @dataclass
@@ -126,7 +172,7 @@ class CompiledProduct:
 
     fuses_source = True          # mult(x, y, plus=q): the explicit RHS's source added in the product's pass
 
-    def __init__(self, mat: PETSc.Mat, diag, off, ghosts: np.ndarray, kernel: str):
+    def __init__(self, mat: PETSc.Mat, diag, off, ghosts: np.ndarray, kernel: str, patterns: bool = True):
         dll, self.build = library()
         if kernel not in self.build["kernels"]:
             raise Unavailable(f"{kernel} loop not built for this CPU ({', '.join(self.build['kernels'])} only)")
@@ -136,6 +182,14 @@ class CompiledProduct:
         self.calls = 0
         self.mat = mat
         self.diag = _Block(*diag)
+        # the diagonal block's frequent row patterns get their own loops (row_patterns.py); the
+        # off-diagonal block (the halo's columns, a few percent of the entries) keeps the gather loop
+        self.patterns, self._diag_fn = None, self._fn
+        if kernel == "avx512" and patterns:
+            found = row_patterns.detect(dll, self.diag.ia, self.diag.ja)
+            if found.patterns:
+                self.patterns = found
+                self._diag_fn = pattern_loop(found.patterns)[1]
         # several ranks: every rank takes part in the ghost scatter (collective), even one whose rows
         # have no columns of other ranks (an isolated powder sphere); its off-diagonal block is skipped
         self.off = _Block(*off) if off is not None and off[1].size else None
@@ -149,8 +203,12 @@ class CompiledProduct:
             x.destroy()
 
     def _run(self, block: _Block, x: np.ndarray, y: np.ndarray, add: bool, plus: np.ndarray | None = None):
-        self._fn(block.rows, block.ia.ctypes.data, block.ja.ctypes.data, block.a.ctypes.data,
-                 x.ctypes.data, y.ctypes.data, int(add), None if plus is None else plus.ctypes.data)
+        args = (block.rows, block.ia.ctypes.data, block.ja.ctypes.data, block.a.ctypes.data,
+                x.ctypes.data, y.ctypes.data, int(add), None if plus is None else plus.ctypes.data)
+        if block is self.diag and self.patterns is not None:
+            self._diag_fn(*args, self.patterns.kind.ctypes.data)
+        else:
+            self._fn(*args)
 
     def mult(self, x: PETSc.Vec, y: PETSc.Vec, plus: PETSc.Vec | None = None):
         """y = A x, or y = (A x) + plus in the same pass (rounded as MatMult then VecAXPY would)."""
@@ -199,6 +257,9 @@ class ProductChoice:
         if isinstance(self.product, CompiledProduct):
             out["compiler"] = self.product.build["compiler"]
             out["flags"] = " ".join(self.product.build["flags"])
+            found = self.product.patterns
+            out["row_patterns"] = 0 if found is None else len(found.patterns)
+            out["rows_by_pattern"] = 0.0 if found is None else found.specialised_share
         return out
 
 

@@ -1,7 +1,7 @@
 """Ordering and ownership over the whole body held by one process: a Morton (Z-order) curve over
 the solid particles, split into one contiguous block of rows per rank, and the halo a rank needs to
 build its own rows (tests and studies that emulate ranks).  A run builds only each rank's share with
-the same numbering (distribute.py).
+the same global ids (distribute.py), its PETSc rows numbered x fastest inside each rank instead.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def _spread_bits(v):
 
 def morton_order(cells: np.ndarray, cell_size: float) -> np.ndarray:
     """Permutation that sorts lattice cell centres along the Z-order curve of the lattice (the
-    order distribute.build_local numbers the rows in)."""
+    order of distribute.build_local's global ids; its rows run x fastest inside a rank)."""
     q = np.rint((cells - cells.min(axis=0)) / cell_size).astype(np.int64)
     key = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)) | (_spread_bits(q[:, 2]) << np.uint64(2))
     return np.argsort(key, kind="stable")

@@ -176,7 +176,7 @@ def set_up(scene, *, ts_type, comm, allow_unstable=False, progress=None, should_
     heat_capacity.setArray(owned_capacity)
     t_problem = lap()
     bound = stability_bound(problem.operator.mat, heat_capacity, scaled=is_explicit(ts_type),
-                            gershgorin=problem.operator.gershgorin)
+                            gershgorin=problem.operator.gershgorin, ids=layout.owned_ids)
     state_map, term_capacity = None, owned_capacity
     if scene.material.nonlinear:
         state_map = EnthalpyState(scene.material.model, layout.n_local)

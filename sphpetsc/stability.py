@@ -15,6 +15,9 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from .geometry import _splitmix64
+
+
 @dataclass(frozen=True)
 class StabilityBound:
     dt_stable: float            # 2 / |lambda_max| from Lanczos, with its residual bound
@@ -38,12 +41,23 @@ def gershgorin_local(indptr, data, heat_capacity=None, chunk=65536) -> float:
     return best
 
 
+def start_vector(ids: np.ndarray, seed: int) -> np.ndarray:
+    """Lanczos's start vector on the rows whose global ids are ``ids``: uniform in [-1, 1), a hash
+    of each id and the seed (splitmix64), so it is the same vector on any number of ranks, whatever
+    the row order inside a rank, and no rank draws N numbers."""
+    with np.errstate(over="ignore"):
+        z = _splitmix64(np.asarray(ids, dtype=np.uint64) ^ _splitmix64(np.full(1, seed, dtype=np.uint64)))
+    return 2.0 * (z >> np.uint64(11)).astype(np.float64) * (2.0 ** -53) - 1.0
+
+
 def stability_bound(mat: PETSc.Mat, heat_capacity: PETSc.Vec, *, scaled: bool, iterations: int = 40,
-                    seed: int = 12345, gershgorin: float | None = None) -> StabilityBound:
+                    seed: int = 12345, gershgorin: float | None = None, ids=None) -> StabilityBound:
     """|lambda_max| of M^-1 L by Lanczos on the symmetric B = M^-1/2 L M^-1/2.
 
-    ``mat`` is A = M^-1 L when ``scaled`` (B x = M^1/2 A M^-1/2 x) or L itself.  The returned
-    dt_stable uses the Ritz value plus its residual bound, so it does not over-promise."""
+    ``mat`` is A = M^-1 L when ``scaled`` (B x = M^1/2 A M^-1/2 x) or L itself.  ``ids``: the global
+    ids of this rank's rows, row order (layout.owned_ids; None: the rows themselves), on which the
+    start vector depends.  The returned dt_stable uses the Ritz value plus its residual bound, so it
+    does not over-promise."""
     sqrt_m = heat_capacity.copy()
     sqrt_m.sqrtabs()
     inv_sqrt_m = sqrt_m.copy()
@@ -63,10 +77,10 @@ def stability_bound(mat: PETSc.Mat, heat_capacity: PETSc.Vec, *, scaled: bool, i
     gersh = comm.allreduce(gershgorin, op=MPI.MAX)
 
     n = mat.getSize()[0]
-    rng = np.random.default_rng(seed)
-    start, end = mat.getOwnershipRange()
+    if ids is None:
+        ids = np.arange(*mat.getOwnershipRange())
     v = y.duplicate()
-    v.setArray(rng.standard_normal(n)[start:end])
+    v.setArray(start_vector(ids, seed))
     v.scale(1.0 / v.norm())
     basis, alphas, betas = [v], [], []
     w = y.duplicate()

@@ -1,5 +1,6 @@
 """The distributed set-up (distribute.py): each rank builds only its share and its halo, with the
-numbering and the rows of the whole-body build, on any number of ranks."""
+global ids (the Morton order) and the rows of the whole-body build, on any number of ranks; a rank's
+PETSc rows run x fastest (the product's runs, sphpetsc/matmult.c)."""
 import subprocess
 import sys
 from pathlib import Path
@@ -27,14 +28,27 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("ranks", [2, 3])
-@pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(c[:1] + c[2:3]))
-def test_distributed_rows_equal_the_whole_body_build(case, ranks):
+def _distribute_check(case, ranks):
+    """distribute_check.py under mpirun: the largest difference to the whole-body rows, by id."""
     out = subprocess.run([str(MPIRUN), "-n", str(ranks), sys.executable, str(ROOT / "tests" / "distribute_check.py"),
                           *case], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
-    diff = float(out.stdout.split("max difference")[1].split()[0])
-    assert diff < 1e-13
+    return float(out.stdout.split("max difference")[1].split()[0])
+
+
+@pytest.mark.parametrize("ranks", [2, 3])
+@pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(c[:1] + c[2:3]))
+def test_distributed_rows_equal_the_whole_body_build(case, ranks):
+    assert _distribute_check(case, ranks) < 1e-13
+
+
+@pytest.mark.parametrize("ranks", [1, 3])
+def test_rows_run_x_fastest_and_the_ids_are_the_morton_order(ranks):
+    """distribute_check.py asserts on every rank that the owned rows are in lexicographic order of
+    their lattice cells (x fastest), that the owned ids are a permutation of rstart..rend-1 in the
+    rank's Morton order and are make_layout's rows (owned and halo); the matrix is the whole body's
+    by id.  A jittered hemisphere: not a box, so a rank's cells are not whole x lines."""
+    assert _distribute_check(("hemisphere", "particles.per_side=11", "particles.jitter=0.2"), ranks) < 1e-13
 
 
 def test_splitters_give_exact_shares():
@@ -63,11 +77,16 @@ def test_jitter_is_a_function_of_the_cell_and_the_seed():
     assert abs(big.mean()) < 0.02 and abs(big.var() - 1 / 3) < 0.02       # uniform on [-1, 1)
 
 
-def test_one_rank_holds_the_whole_body_in_morton_order():
+def test_one_rank_holds_the_whole_body_rows_x_fastest_ids_in_morton_order():
     s = load_scene("static-cuboid", ["particles.per_side=7"])
     p, lay = build_local(s, MPI.COMM_SELF)
     q = np.rint((p.cell[:lay.n_local] - p.cell[:lay.n_local].min(axis=0)) / s.dx).astype(np.int64)
-    assert np.all(np.diff(morton_keys(q).astype(np.float64)) > 0)
+    # the rows: x fastest on the box; the ids: the Morton order
+    nx, ny, _ = q.max(axis=0) + 1
+    assert np.array_equal(q[:, 0] + nx * (q[:, 1] + ny * q[:, 2]), np.arange(lay.n_local))
+    ids = lay.owned_ids
+    assert np.array_equal(ids[np.argsort(morton_keys(q))], np.arange(lay.n_local))
+    assert not np.array_equal(ids, np.arange(lay.n_local))
     assert lay.n_global == np.prod(s.lattice_shape) == p.n_solid
     # every wall kept is within the support of a solid particle
     from scipy.spatial import cKDTree

@@ -1,4 +1,6 @@
-"""dt_stable of the assembled operator against an independent scipy eigsh."""
+"""dt_stable of the assembled operator against an independent scipy eigsh, and its independence of
+the row order (the start vector is a function of the global ids)."""
+import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
@@ -33,3 +35,31 @@ def test_dt_stable_within_10_percent_of_eigsh(n, h, scaled):
     assert bound.dt_stable <= true_dt * (1 + 1e-9)          # never over-promises
     assert bound.dt_stable >= 0.9 * true_dt                  # and within 10 %
     assert bound.dt_gershgorin <= true_dt * (1 + 1e-9)
+
+
+def _petsc(A, cap):
+    A = sp.csr_matrix(A)
+    A.sort_indices()
+    mat = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType),
+                                                    A.indices.astype(PETSc.IntType), A.data))
+    M = mat.createVecLeft()
+    M.setArray(cap)
+    return mat, M
+
+
+def test_the_bound_depends_on_the_ids_not_on_the_row_order():
+    """The Lanczos start vector is a hash of each row's global id (stability.start_vector): the rows
+    of a rank run x fastest while the ids are the Morton order (distribute.py), so the same operator
+    with its rows permuted and the ids passed gives the same dt_stable, on any number of ranks."""
+    s = load_scene("static-cuboid", ["particles.per_side=9", "sph.h_ratio=1.5"])
+    p = build_particles(s)
+    lay = make_layout(p, 1, 0)
+    L = assemble_rows(p, lay, local_particles(p, lay, 2 * s.h), h=s.h).matrix
+    cap = p.heat_capacity[lay.order]
+    A = sp.csr_matrix(sp.diags(1 / cap) @ L)
+    perm = np.random.default_rng(3).permutation(A.shape[0])       # row i of the permuted: id perm[i]
+    one = stability_bound(*_petsc(A, cap), scaled=True)
+    same = stability_bound(*_petsc(A[perm][:, perm], cap[perm]), scaled=True, ids=perm)
+    by_row = stability_bound(*_petsc(A[perm][:, perm], cap[perm]), scaled=True)
+    assert same.dt_stable == pytest.approx(one.dt_stable, rel=1e-12)
+    assert by_row.dt_stable != pytest.approx(one.dt_stable, rel=1e-9)      # the start vector matters

@@ -714,8 +714,9 @@ def table_steps(steps) -> list:
                 "'bound kernel' column names the fastest reader, whose ceiling binds for every case here; "
                 "the all-bytes ceiling alone (informative) is looser because a core's writes come on top of "
                 "its reads. "
-                "'Lexicographic order': the same operator renumbered with x slowest and z fastest (sphpetsc "
-                "uses the Morton curve), for the locality of the x reads. Least share of a core that the "
+                "'Lexicographic order': PETSc's MatMult on the same operator renumbered with x slowest and "
+                "z fastest over the whole body (sphpetsc's rows run x fastest inside each rank's Morton "
+                "share), for the locality of the x reads. Least share of a core that the "
                 "worker had during a timed segment (1 = never descheduled; the machine is shared): "
                 + ", ".join(f"{n}: {min(v for v in c['least_cpu_share'].values() if v is not None):.2f}"
                             for n, c in steps.items()) + ".", ""]

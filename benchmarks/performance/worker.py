@@ -259,10 +259,12 @@ class Worker:
         """The bytes one MatMult moves on this rank, as a lower bound: each stored entry's value
         and column index once; the row offsets (the off-diagonal block's, on > 1 rank, counted
         only over its non-empty rows); x read once (the assumption: the x values a block of
-        rows needs stay in cache while the block runs, which the Morton order makes plausible);
-        y written by the row loop with ordinary stores, so with its write-allocate; each ghost
-        value landing once in the local ghost vector.  MPI's own buffer copies and the second
-        pass over y by the off-diagonal block are not counted."""
+        rows needs stay in cache while the block runs, which the rows numbered x fastest inside a
+        Morton share make plausible); y written by the row loop with ordinary stores, so with its
+        write-allocate; each ghost value landing once in the local ghost vector; the solver's
+        product by row patterns (sphpetsc/row_patterns.py) also reads one byte per row, its kind.
+        MPI's own buffer copies and the second pass over y by the off-diagonal block are not
+        counted."""
         if self._traffic is None:
             mat, comm = self.case.mat, self.comm
             n = mat.getLocalSize()[0]
@@ -280,6 +282,9 @@ class Worker:
             terms = {"entries": (SCALAR + INDEX) * nnz,
                      "row_offsets": INDEX * (n + 1) + (INDEX * (rows_off + 1) if comm.size > 1 else 0),
                      "x_read": SCALAR * n, "y_write_and_allocate": 2 * SCALAR * n, "ghosts": SCALAR * ghosts}
+            patterns = getattr(self.stepper.product, "patterns", None)
+            if patterns is not None:
+                terms["row_kinds"] = int(patterns.kind.nbytes)
             self._traffic = {"rows": n, "nnz": nnz, "nnz_offdiag": nnz_off, "ghosts": ghosts,
                              "offdiag_rows": rows_off, "matmult_terms": terms,
                              "matmult_bytes": sum(terms.values()),
@@ -495,7 +500,7 @@ class Worker:
 
     def op_lexmult(self, n):
         """``n`` MatMults of the same operator renumbered slab-lexicographically (x slowest, z
-        fastest) instead of by the Morton curve: how much the ordering's locality costs
+        fastest) over the whole body, PETSc's MatMult: how much the ordering's locality costs
         (1 rank; the permuted copy is built on first use)."""
         if getattr(self, "_lex", None) is None:
             if self.case.csr is None:
@@ -520,10 +525,15 @@ class Worker:
         return {"time_s": t1 - t0, "per_mult_s": (t1 - t0) / n, "n": n, **self._cpu(c1 - c0, t1 - t0)}
 
     def op_save_T(self, path):
-        """The TS temperatures, all rows in row order (the same on any rank count), to path.npy."""
-        parts = self.comm.gather(self.stepper.u.getArray(readonly=True).copy(), root=0)
+        """The TS temperatures of all particles in global id order (the same on any rank count;
+        the rows inside a rank run x fastest, distribute.py), to path.npy."""
+        parts = self.comm.gather((np.asarray(self.case.layout.owned_ids), self.stepper.u.getArray(readonly=True).copy()),
+                                 root=0)
         if self.comm.rank == 0:
-            np.save(path, np.concatenate(parts))
+            ids = np.concatenate([i for i, _ in parts])
+            T = np.empty(ids.size)
+            T[ids] = np.concatenate([u for _, u in parts])
+            np.save(path, T)
         return {"steps": self.steps["ts"]}
 
     def op_size_info(self):

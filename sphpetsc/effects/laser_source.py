@@ -35,6 +35,9 @@ class LaserSource(Effect):
             nodes = entry.nodes
         deposition = Deposition(lateral=entry.lateral, depth=entry.depth, dx=dx, nodes=nodes)
         if entry.reached_all is not None:       # a detected depth: normalise each beam column
+            # the gathered arrays are in global row order (gathers.gather_owned): this rank's rows
+            # are rstart..rend-1 there (not its ids, which are the Morton order)
+            lay = ctx.layout
             deposition = column_deposition(deposition, entry.lateral_all, entry.reached_all, ctx.comm,
-                                           ctx.layout.owned_ids)
+                                           np.arange(lay.rstart, lay.rend))
         return {"term:laser": BeamSource(deposition, Beam.all_from_scene(s), s.end_time)}

@@ -17,7 +17,7 @@ class SurfaceSet:
     """The detected free-surface particles: all of them on every rank (a set of the surface's size,
     in global-id order, so the result does not depend on the rank count), and this rank's rows'
     flags and normals."""
-    ids: np.ndarray            # (n_surface,) global ids (rows)
+    ids: np.ndarray            # (n_surface,) global ids (layout.owned_ids), sorted
     x: np.ndarray              # (n_surface, 3) positions
     normals: np.ndarray        # (n_surface, 3) outward unit normals
     flag_rows: np.ndarray      # (n_local,) bool

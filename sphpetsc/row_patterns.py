@@ -1,0 +1,126 @@
+"""The explicit product's rows by pattern: a straight-line AVX-512 loop for each frequent row pattern.
+
+On a lattice numbered x-fastest inside the rank (distribute.py), a row's columns are a few runs of
+consecutive columns (the stencil's lines along x: 25 runs of 1 to 5 for an interior row at h_ratio
+1.5), and most rows share one pattern: the same length and the same runs, shifted (matmult.c,
+``sph_row_patterns``, finds them).  For a pattern known when the loop is compiled, each 8-entry
+chunk of the row's values is met by x assembled from one masked vector load per run it overlaps,
+with constant masks and offsets, instead of a gather: on the machine of
+benchmarks/results/step_bound.md a gather of 8 doubles costs more than the memory time of the 96
+bytes it serves, the loads do not.
+
+The loop is generated here as C for the patterns of at least ``MIN_SHARE`` of the rows (at most
+``MAX_PATTERNS``; the other rows take matmult.c's gather loop), appended to matmult.c and compiled
+like it (matmult.build_library: cached by the source, so a problem's patterns compile once).
+Each row is still summed in a fixed order (per lane over its chunks, four accumulators, then across
+lanes); the set-up check against PETSc's MatMult (matmult.AGREEMENT) covers the generated loop too.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+
+import numpy as np
+
+MAX_PATTERNS = 16           # the generated loops: one switch case each (kind is a uint8, 255 = gather)
+MIN_SHARE = 0.002           # a pattern gets its own loop when at least this share of the rows has it
+MIN_ROWS = 64
+TABLE = 4096                # patterns the detector keeps (the rest of the rows: gather)
+GATHER = 255
+
+
+@dataclass(frozen=True)
+class RowPatterns:
+    """The rows' kinds (uint8: index into ``patterns``, GATHER for the gather loop) and the patterns,
+    each a tuple of (koff, len) runs."""
+    kind: np.ndarray
+    patterns: tuple
+
+    @property
+    def specialised_share(self) -> float:
+        return float(np.count_nonzero(self.kind != GATHER)) / max(1, self.kind.size)
+
+
+def detect(dll, ia: np.ndarray, ja: np.ndarray) -> RowPatterns:
+    """The frequent patterns of a CSR block (int32 ia, ja) and each row's kind."""
+    n = ia.size - 1
+    pattern = np.empty(n, dtype=np.int32)
+    start = np.zeros(TABLE + 1, dtype=np.int32)
+    count = np.zeros(TABLE, dtype=np.int64)
+    cap_runs = 64 * TABLE
+    runs = np.zeros(cap_runs, dtype=np.uint32)
+    fn = dll.sph_row_patterns
+    fn.restype = ctypes.c_int64
+    fn.argtypes = [ctypes.c_int64] + [ctypes.c_void_p] * 3 + [ctypes.c_int32, ctypes.c_void_p, ctypes.c_void_p,
+                                                               ctypes.c_int64, ctypes.c_void_p]
+    found = fn(n, ia.ctypes.data, ja.ctypes.data, pattern.ctypes.data, TABLE, start.ctypes.data,
+               runs.ctypes.data, cap_runs, count.ctypes.data)
+    kind = np.full(n, GATHER, dtype=np.uint8)
+    if found <= 0:
+        return RowPatterns(kind, ())
+    threshold = max(MIN_ROWS, MIN_SHARE * n)
+    chosen = [p for p in np.argsort(-count[:found], kind="stable")[:MAX_PATTERNS] if count[p] >= threshold]
+    lookup = np.full(found + 1, GATHER, dtype=np.uint8)     # pattern -1 (not in the table) -> the last slot
+    patterns = []
+    for index, p in enumerate(chosen):
+        lookup[p] = index
+        r = runs[start[p]:start[p + 1]]
+        patterns.append(tuple((int(v & 0xFFFF), int(v >> 16)) for v in r))
+    kind[:] = lookup[pattern]
+    return RowPatterns(kind, tuple(patterns))
+
+
+def _row_function(index: int, runs: tuple) -> list[str]:
+    """C of one pattern's row: chunk t of the values (entries 8t .. 8t+7) times x assembled by masked
+    loads, one per run overlapping the chunk (lane e - 8t of run j reads x[ja[koff_j] + e - koff_j])."""
+    m = sum(length for _, length in runs)
+    out = [f"static inline double row_p{index}(const int32_t *restrict jr, const double *restrict ar, "
+           "const double *restrict x)", "{",
+           "    __m512d s0 = _mm512_setzero_pd(), s1 = s0, s2 = s0, s3 = s0, xv;"]
+    out += [f"    _mm_prefetch((const char *)(ar + PREFETCH + {o}), _MM_HINT_T0);" for o in range(0, m, 8)]
+    out += [f"    _mm_prefetch((const char *)(jr + PREFETCH + {o}), _MM_HINT_T0);" for o in range(0, m, 16)]
+    for t in range((m + 7) // 8):
+        lo, hi = 8 * t, min(8 * t + 8, m)
+        first = True
+        for koff, length in runs:
+            a, b = max(koff, lo), min(koff + length, hi)
+            if a >= b:
+                continue
+            mask = sum(1 << (e - lo) for e in range(a, b))
+            shift = koff - lo
+            where = f"x + jr[{koff}] - ({shift})"
+            out.append(f"    xv = _mm512_maskz_loadu_pd(0x{mask:02x}, {where});" if first else
+                       f"    xv = _mm512_mask_loadu_pd(xv, 0x{mask:02x}, {where});")
+            first = False
+        full = (1 << (hi - lo)) - 1
+        values = f"_mm512_loadu_pd(ar + {lo})" if full == 0xFF else f"_mm512_maskz_loadu_pd(0x{full:02x}, ar + {lo})"
+        out.append(f"    s{t % 4} = _mm512_fmadd_pd({values}, xv, s{t % 4});")
+    out += ["    return _mm512_reduce_add_pd(_mm512_add_pd(_mm512_add_pd(s0, s1), _mm512_add_pd(s2, s3)));", "}"]
+    return out
+
+
+def source(patterns: tuple) -> str:
+    """C appended to matmult.c: the pattern rows and ``sph_matmult_patterns`` (matmult.c's
+    sph_matmult_avx512 with a kind per row)."""
+    out = ["", "/* generated by sphpetsc/row_patterns.py for this operator's frequent row patterns */",
+           "#if HAVE_AVX512"]
+    for index, runs in enumerate(patterns):
+        out += _row_function(index, runs)
+    out += ["void sph_matmult_patterns(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja,",
+            "                          const double *restrict a, const double *restrict x, double *restrict y, int add,",
+            "                          const double *restrict q, const uint8_t *restrict kind)",
+            "{",
+            "    for (int64_t r = 0; r < n; r++) {",
+            "        const int32_t kb = ia[r];",
+            "        double s;",
+            "        switch (kind[r]) {"]
+    out += [f"        case {i}: s = row_p{i}(ja + kb, a + kb, x); break;" for i in range(len(patterns))]
+    out += ["        default: s = row_avx512(r, ia, ja, a, x);",
+            "        }",
+            "        s = add ? y[r] + s : s;",
+            "        y[r] = q ? s + q[r] : s;",
+            "    }",
+            "}",
+            "#endif", ""]
+    return "\n".join(out)
