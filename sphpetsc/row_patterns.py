@@ -4,8 +4,8 @@ On a lattice numbered x-fastest inside the rank (distribute.py), a row's columns
 consecutive columns (the stencil's lines along x: 25 runs of 1 to 5 for an interior row at h_ratio
 1.5), and most rows share one pattern: the same length and the same runs, shifted (matmult.c,
 ``sph_row_patterns``, finds them).  For a pattern known when the loop is compiled, each 8-entry
-chunk of the row's values is met by x assembled from one masked vector load per run it overlaps,
-with constant masks and offsets, instead of a gather: on the machine of
+chunk of the row's values is met by x assembled from one zero-masked vector load per run it
+overlaps (OR-ed: the masked-off lanes are +0.0), with constant masks and offsets, instead of a gather: on the machine of
 benchmarks/results/step_bound.md a gather of 8 doubles costs more than the memory time of the 96
 bytes it serves, the loads do not.
 
@@ -71,31 +71,34 @@ def detect(dll, ia: np.ndarray, ja: np.ndarray) -> RowPatterns:
     return RowPatterns(kind, tuple(patterns))
 
 
+PATTERN_PREFETCH = "4 * PREFETCH"   # values prefetched 1024 entries ahead (matmult.c's PREFETCH is 256)
+
+
 def _row_function(index: int, runs: tuple) -> list[str]:
-    """C of one pattern's row: chunk t of the values (entries 8t .. 8t+7) times x assembled by masked
-    loads, one per run overlapping the chunk (lane e - 8t of run j reads x[ja[koff_j] + e - koff_j])."""
+    """C of one pattern's row: chunk t of the values (entries 8t .. 8t+7) times x assembled from
+    zero-masked loads, one per run overlapping the chunk (lane e - 8t of run j reads
+    x[ja[koff_j] + e - koff_j]), OR-ed together (independent loads: no chain through a merge).
+    The values are prefetched in software; the index stream is left to the hardware (measured:
+    prefetching it too, or the values 256 or 512 entries ahead, was no faster)."""
     m = sum(length for _, length in runs)
     out = [f"static inline double row_p{index}(const int32_t *restrict jr, const double *restrict ar, "
            "const double *restrict x)", "{",
-           "    __m512d s0 = _mm512_setzero_pd(), s1 = s0, s2 = s0, s3 = s0, xv;"]
-    out += [f"    _mm_prefetch((const char *)(ar + PREFETCH + {o}), _MM_HINT_T0);" for o in range(0, m, 8)]
-    out += [f"    _mm_prefetch((const char *)(jr + PREFETCH + {o}), _MM_HINT_T0);" for o in range(0, m, 16)]
+           "    __m512d s0 = _mm512_setzero_pd(), s1 = s0, s2 = s0, s3 = s0;"]
+    out += [f"    _mm_prefetch((const char *)(ar + {PATTERN_PREFETCH} + {o}), _MM_HINT_T0);" for o in range(0, m, 8)]
     for t in range((m + 7) // 8):
         lo, hi = 8 * t, min(8 * t + 8, m)
-        first = True
+        loads = []
         for koff, length in runs:
             a, b = max(koff, lo), min(koff + length, hi)
-            if a >= b:
-                continue
-            mask = sum(1 << (e - lo) for e in range(a, b))
-            shift = koff - lo
-            where = f"x + jr[{koff}] - ({shift})"
-            out.append(f"    xv = _mm512_maskz_loadu_pd(0x{mask:02x}, {where});" if first else
-                       f"    xv = _mm512_mask_loadu_pd(xv, 0x{mask:02x}, {where});")
-            first = False
+            if a < b:
+                mask = sum(1 << (e - lo) for e in range(a, b))
+                loads.append(f"_mm512_castpd_si512(_mm512_maskz_loadu_pd(0x{mask:02x}, x + jr[{koff}] - ({koff - lo})))")
+        xv = loads[0]
+        for more in loads[1:]:
+            xv = f"_mm512_or_si512({xv}, {more})"
         full = (1 << (hi - lo)) - 1
         values = f"_mm512_loadu_pd(ar + {lo})" if full == 0xFF else f"_mm512_maskz_loadu_pd(0x{full:02x}, ar + {lo})"
-        out.append(f"    s{t % 4} = _mm512_fmadd_pd({values}, xv, s{t % 4});")
+        out.append(f"    s{t % 4} = _mm512_fmadd_pd({values}, _mm512_castsi512_pd({xv}), s{t % 4});")
     out += ["    return _mm512_reduce_add_pd(_mm512_add_pd(_mm512_add_pd(s0, s1), _mm512_add_pd(s2, s3)));", "}"]
     return out
 
