@@ -86,6 +86,19 @@ static inline double row_avx512(int64_t i, const int32_t *restrict ia, const int
     return _mm512_reduce_add_pd(_mm512_add_pd(s0, s1));
 }
 
+/* y[r] = (y[r] + A x) + q[r] over the listed rows only (the off-diagonal block's non-empty rows,
+ * after the pattern loop has left their source to this pass). */
+void sph_matmult_rows_avx512(int64_t m, const int32_t *restrict rows, const int32_t *restrict ia,
+                             const int32_t *restrict ja, const double *restrict a, const double *restrict x,
+                             double *restrict y, const double *restrict q)
+{
+    for (int64_t t = 0; t < m; t++) {
+        int32_t r = rows[t];
+        double s = y[r] + row_avx512(r, ia, ja, a, x);
+        y[r] = q ? s + q[r] : s;
+    }
+}
+
 void sph_matmult_avx512(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja,
                         const double *restrict a, const double *restrict x, double *restrict y, int add,
                         const double *restrict q)

@@ -193,6 +193,14 @@ class CompiledProduct:
         # several ranks: every rank takes part in the ghost scatter (collective), even one whose rows
         # have no columns of other ranks (an isolated powder sphere); its off-diagonal block is skipped
         self.off = _Block(*off) if off is not None and off[1].size else None
+        # with the pattern loop, the off-diagonal pass runs over that block's non-empty rows only (the
+        # rows next to another rank's), and the pattern loop leaves their source to it
+        self.off_rows = None
+        if self.off is not None and self.patterns is not None:
+            self.off_rows = np.flatnonzero(np.diff(self.off.ia)).astype(np.int32)
+            self.patterns.kind[self.off_rows] |= row_patterns.DEFER_SOURCE
+            self._rows_fn = dll.sph_matmult_rows_avx512
+            self._rows_fn.restype, self._rows_fn.argtypes = None, [_I64, _P, _P, _P, _P, _P, _P, _P]
         self.ghost_x = self._scatter = None
         if off is not None:
             x = mat.createVecRight()
@@ -207,6 +215,8 @@ class CompiledProduct:
                 x.ctypes.data, y.ctypes.data, int(add), None if plus is None else plus.ctypes.data)
         if block is self.diag and self.patterns is not None:
             self._diag_fn(*args, self.patterns.kind.ctypes.data)
+        elif block is self.off and self.off_rows is not None:
+            self._rows_fn(self.off_rows.size, self.off_rows.ctypes.data, *args[1:6], args[7])
         else:
             self._fn(*args)
 
@@ -215,7 +225,9 @@ class CompiledProduct:
         self.calls += 1                       # PETSc's event log does not see this product
         scatter = self._scatter
         q = None if plus is None else plus.getArray(readonly=True)
-        last_is_off = scatter is not None and self.off is not None
+        # the source goes in the last pass over a row: the off-diagonal block's where it has entries
+        # (the pattern loop defers it row by row, the gather loop to the whole off-diagonal pass)
+        last_is_off = scatter is not None and self.off is not None and self.off_rows is None
         if scatter is not None:
             scatter.begin(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
         xa = x.getArray(readonly=True)

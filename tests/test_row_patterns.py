@@ -2,12 +2,16 @@
 sph_row_patterns): the patterns describe the rows they are given to, the generated loops give PETSc's
 MatMult to round-off on lattices numbered either way, and the solver's own set-up numbers its rows so
 that nearly every row has a generated loop."""
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from conftest import MPIEXEC, ROOT
 from sphpetsc import matmult, row_patterns
 from sphpetsc.distribute import morton_keys
 from sphpetsc.scene import load_scene
@@ -85,3 +89,15 @@ def test_the_solvers_rows_mostly_take_a_pattern_loop():
     assert choice.kind == "compiled-avx512"
     report = choice.to_dict()
     assert report["row_patterns"] >= 1 and report["rows_by_pattern"] >= 0.9, report
+
+
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_pattern_loop_on_several_ranks(ranks):
+    """row_patterns_check.py: MatMult to round-off, the fused source bit for bit as MatMult then
+    VecAXPY, the off-diagonal pass over a small share of the rows."""
+    out = subprocess.run([str(MPIEXEC), "-n", str(ranks), sys.executable, str(ROOT / "tests" / "row_patterns_check.py")],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    diff, same, off_share, pattern_share = out.stdout.split("@@")[1].split()
+    assert float(diff) <= 1e-14 and same == "1"
+    assert float(off_share) < 0.5 and float(pattern_share) >= 0.7      # 3 ranks: 0.44 and 0.76 measured
