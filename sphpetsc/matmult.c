@@ -11,14 +11,13 @@
  * is accumulated in double, in the order of its stored entries.
  *
  * Why not PETSc's MatMult_SeqAIJ: PETSc's AVX-512 kernel gathers x eight entries at a time, like the
- * loop below, but it leaves the value and index streams to the hardware prefetcher; the gathers keep
- * that prefetcher from running far enough ahead, and the product reads its 12 bytes per entry at
- * about two thirds of the rate a plain read reaches.  Prefetching the values and indices PREFETCH
- * entries ahead in software (256, 512 and 1024 entries ahead measured the same): the 1e6 product at
- * 1.28 times its read bound against PETSc's 1.44 in session 7's rounds.  (Reading the rows as two
- * interleaved halves, two streams in flight, gave 1.27 against 1.50 in benchmarks/results/step_bound.md,
- * but in cache it read faster than every reader of the bound, intermittently: reverted until the bound
- * has a reader that fast.)
+ * gather loop below, but it leaves the value and index streams to the hardware prefetcher.  On the
+ * machine of session 7 and 8 (one core reading 18 GB/s), prefetching them PREFETCH entries ahead in
+ * software gave the 1e6 product 1.28 times its read bound against PETSc's 1.44.  (Reading the rows as
+ * two interleaved halves, two streams in flight, gave 1.27; but in cache it read faster than every
+ * reader of the bound, intermittently, so it was reverted.)  On a core that reads 42 GB/s (Zen 5,
+ * benchmarks/results/step_bound.md) the gathers themselves set the pace (1.8 times the bound), hence
+ * the pattern loops.
  *
  * Two loops: AVX-512 gathers (__AVX512F__ and __AVX512VL__, for the masked tail) with two
  * accumulators, and a portable scalar loop (prefetching too), for a compiler or CPU without them.

@@ -101,3 +101,14 @@ def test_pattern_loop_on_several_ranks(ranks):
     diff, same, off_share, pattern_share = out.stdout.split("@@")[1].split()
     assert float(diff) <= 1e-14 and same == "1"
     assert float(off_share) < 0.5 and float(pattern_share) >= 0.7      # 3 ranks: 0.44 and 0.76 measured
+
+
+def test_x_prefetch_stride_is_the_lattice_line():
+    """The interior pattern's runs are one lattice line (nx columns) apart within a plane of the
+    stencil: the stride its loop prefetches x by."""
+    ia, ja, _ = lattice_matrix((23, 17, 12), "lex")
+    found = row_patterns.detect(matmult.library()[0], ia, ja)
+    top = int(np.bincount(found.kind[found.kind != row_patterns.GATHER]).argmax())
+    stride, koffs = found.x_prefetch[top]
+    assert stride == 23 and len(koffs) == len(found.patterns[top])
+    assert "x + jr[" in row_patterns.source(found.patterns, found.x_prefetch).split("row_p1")[0]
