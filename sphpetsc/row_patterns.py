@@ -5,13 +5,13 @@ consecutive columns (the stencil's lines along x: 25 runs of 1 to 5 for an inter
 1.5), and most rows share one pattern: the same length and the same runs, shifted (matmult.c,
 ``sph_row_patterns``, finds them).  For a pattern known when the loop is compiled, each 8-entry
 chunk of the row's values is met by x assembled from one zero-masked vector load per run it
-overlaps (OR-ed: the masked-off lanes are +0.0), with constant masks and offsets, instead of a gather: on the machine of
-benchmarks/results/step_bound.md a gather of 8 doubles costs more than the memory time of the 96
-bytes it serves, the loads do not.
+overlaps (OR-ed: the masked-off lanes are +0.0), with constant masks and offsets, instead of a
+gather: on the machine of benchmarks/results/step_bound.md a gather of 8 doubles costs more than
+the memory time of the 96 bytes it serves, the loads do not.
 
 The loop is generated here as C for the patterns of at least ``MIN_SHARE`` of the rows (at most
 ``MAX_PATTERNS``; the other rows take matmult.c's gather loop), appended to matmult.c and compiled
-like it (matmult.build_library: cached by the source, so a problem's patterns compile once).
+like it (matmult.pattern_loop: cached by the source, so a problem's patterns compile once).
 Each row is still summed in a fixed order (per lane over its chunks, four accumulators, then across
 lanes); the set-up check against PETSc's MatMult (matmult.AGREEMENT) covers the generated loop too.
 """
