@@ -147,10 +147,10 @@ def _prune(stem: str, keep: int):
         pass
 
 
-def pattern_loop(patterns: tuple, x_prefetch: tuple = ()):
+def pattern_loop(patterns: tuple, x_stride: tuple = ()):
     """matmult.c with row_patterns' loops for ``patterns``: its ``sph_matmult_patterns``."""
     _prune("libsphpetsc-patterns", KEEP_PATTERN_LIBRARIES)
-    dll = _compiled(SOURCE.read_text() + row_patterns.source(patterns, x_prefetch), "libsphpetsc-patterns")
+    dll = _compiled(SOURCE.read_text() + row_patterns.source(patterns, x_stride), "libsphpetsc-patterns")
     fn = dll.sph_matmult_patterns
     fn.restype, fn.argtypes = None, _ARGS + [_P]
     return dll, fn
@@ -189,7 +189,7 @@ class CompiledProduct:
             found = row_patterns.detect(dll, self.diag.ia, self.diag.ja)
             if found.patterns:
                 self.patterns = found
-                self._diag_fn = pattern_loop(found.patterns, found.x_prefetch)[1]
+                self._diag_fn = pattern_loop(found.patterns, found.x_stride)[1]
         # several ranks: every rank takes part in the ghost scatter (collective), even one whose rows
         # have no columns of other ranks (an isolated powder sphere); its off-diagonal block is skipped
         self.off = _Block(*off) if off is not None and off[1].size else None

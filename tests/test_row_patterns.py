@@ -109,6 +109,6 @@ def test_x_prefetch_stride_is_the_lattice_line():
     ia, ja, _ = lattice_matrix((23, 17, 12), "lex")
     found = row_patterns.detect(matmult.library()[0], ia, ja)
     top = int(np.bincount(found.kind[found.kind != row_patterns.GATHER]).argmax())
-    stride, koffs = found.x_prefetch[top]
-    assert stride == 23 and len(koffs) == len(found.patterns[top])
-    assert "x + jr[" in row_patterns.source(found.patterns, found.x_prefetch).split("row_p1")[0]
+    assert found.x_stride[top] == 23
+    code = row_patterns.source(found.patterns, found.x_stride)
+    assert code.count("] + 23), _MM_HINT_T0);") >= len(found.patterns[top])     # every run of the pattern
