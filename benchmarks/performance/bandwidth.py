@@ -13,7 +13,7 @@ above the cache (> 1 GB).
 Bytes per element are counted as the kernels really move them (see stream_kernels.c): stores
 are ordinary stores, so each written line is first read (write-allocate) and is counted, unless
 the compiler's assembly shows streaming stores (then the write-allocate is not counted).  The
-PETSc Vec kernels (compiled -O3 in our PETSc build) are timed by the worker
+PETSc Vec kernels (compiled with setup.sh's COPTFLAGS) are timed by the worker
 (benchmarks.performance.worker), which holds PETSc; this module stays free of MPI and PETSc so
 that the suite's parent process can import it.
 
