@@ -18,9 +18,10 @@ PETSC_OPTIONS="--with-fc=0 --with-cxx=0 --with-x=0 --with-cuda=0 --with-cudac=0 
 # -march=native: PETSc's AVX-512 (or AVX2) SeqAIJ and SELL MatMult kernels are compiled only when
 # the compiler targets them (the 1e6 explicit step 1.25 times faster on 1 rank: README, Performance);
 # the wheel is built on the machine that runs it.  -O2, not -O3: 0.90 of the compile time (the sum
-# of per-file minima over 37 of PETSc's files, alternated; 0.81 over another 33), and in A/B runs of the two builds MatMult (AIJ,
-# SELL), CG, ILU, GMRES and a TS step took the same time within the noise; VecAYPX and VecMAXPY,
-# whose loops only -O3 vectorises, took 1.8 and 1.7 times as long (0.5 % of a step; docs/install.md).
+# of per-file minima over 37 of PETSc's files, alternated; 0.81 over another 33), and in A/B runs of
+# the two builds MatMult (AIJ, SELL), CG, ILU, GMRES and a TS step took the same time within the
+# noise; VecAYPX and VecMAXPY, whose loops only -O3 vectorises, took 1.8 and 1.7 times as long
+# (0.5 % of a step; docs/install.md).
 NATIVE_COPT="-O2 -march=native"
 PORTABLE_COPT="-O2"
 # petsc4py: the bindings are one generated C file of 35 MB: 281 s of CPU at Python's -O3 -g, 93 s at

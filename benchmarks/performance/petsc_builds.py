@@ -134,12 +134,11 @@ def worker(out: Path):
     res["ilu0_setup_ms"] = 1e3 * _best(lambda: ilu().destroy())
     k = ilu()
     res["gmres_ilu_30it_ms"] = 1e3 * _best(lambda: k.solve(bc, xc))
-    cfg = PETSc.Sys.getVersionInfo()
-    flags = _petsc_cflags()
-    out.write_text(json.dumps({"figures": res, "petsc": cfg, "cc_flags": flags}))
+    out.write_text(json.dumps({"figures": res, "petsc": PETSc.Sys.getVersionInfo(), "cc_flags": petsc_cc_flags()}))
 
 
-def _petsc_cflags() -> str:
+def petsc_cc_flags() -> str:
+    """CC_FLAGS of the petscvariables of the PETSc this process imports ('?' if not found)."""
     import petsc4py
     cfg = petsc4py.get_config()
     path = Path(cfg["PETSC_DIR"]) / cfg.get("PETSC_ARCH", "") / "lib" / "petsc" / "conf" / "petscvariables"

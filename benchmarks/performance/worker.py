@@ -44,7 +44,6 @@ import json
 import math
 import sys
 import time
-from pathlib import Path
 
 import petsc4py
 
@@ -62,6 +61,7 @@ from sphpetsc.stepping import Stepper, StepState  # noqa: E402
 
 from . import spmv  # noqa: E402
 from .bandwidth import C_KERNELS, CKernels  # noqa: E402
+from .petsc_builds import petsc_cc_flags  # noqa: E402
 
 
 SCALAR = np.dtype(PETSc.ScalarType).itemsize
@@ -552,14 +552,7 @@ class Worker:
 
     def op_build_info(self):
         """PETSc's C flags (CC_FLAGS of the petscvariables of the PETSc this worker runs)."""
-        cfg = petsc4py.get_config()
-        path = Path(cfg["PETSC_DIR"]) / cfg.get("PETSC_ARCH", "") / "lib" / "petsc" / "conf" / "petscvariables"
-        flags = "?"
-        if path.exists():
-            for line in path.read_text().splitlines():
-                if line.startswith("CC_FLAGS ="):
-                    flags = line.split("=", 1)[1].strip()
-        return {"petsc_cc_flags": flags, "python": sys.executable, "petsc_version": PETSc.Sys.getVersion()}
+        return {"petsc_cc_flags": petsc_cc_flags(), "python": sys.executable, "petsc_version": PETSc.Sys.getVersion()}
 
     def op_info(self):
         if self.case is None:
