@@ -63,10 +63,10 @@ Measured accuracy (default rtol = 1e-9; the tests' bounds are 1e-8 and 1e-10):
     give exactly 0.
 
 Measured speed (2-core machine): 10^4 points at the end of the 30-segment, 5-track raster of
-tests/test_analytic_path.raster (40e-6 m tracks at 0.16 m/s, 20e-6 m hatch, laser-off jumps at
-1 m/s, a 1e-4 s dwell): 0.36 s for 16 depths (test_speed_ten_thousand_points_on_a_raster),
-0.16 s at one depth, 1.0 s with 10^4 distinct depths (the depth factor is then evaluated per
-point); peak memory about 100 MB.
+benchmarks/performance/raster_case.py (40e-6 m tracks at 0.16 m/s, 20e-6 m hatch, laser-off jumps at
+1 m/s, a 1e-4 s dwell): 0.13 s for 16 depths (benchmarks.performance.time_limits' analytic_raster,
+limit 20 s, results/time_limits.md).  The depth factor is evaluated once per distinct depth,
+so points that share few depths cost several times more.
 
 Limitations: a flat top heated by a beam along -z of constant radius (no caustic w(z), no finite
 body or walls; only the segments' lateral x, y are used); one time t per call; the cost grows

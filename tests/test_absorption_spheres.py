@@ -2,7 +2,6 @@
 checked against closed forms, one-dimensional quadratures written here, a brute-force ray grid,
 its own convergence, and sphpetsc.absorption's hemisphere on its base."""
 import math
-import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -131,13 +130,11 @@ def test_chords_scale_to_a_thousand_spheres_and_a_million_rays():
     centres = rng.uniform([0, 0, 0], [30, 30, 2], (1000, 3))
     radii = rng.uniform(0.5, 1.0, 1000)
     x, y = rng.uniform(0, 30, 10 ** 6), rng.uniform(0, 30, 10 ** 6)
-    t = time.perf_counter()
     got = chord_lengths(x, y, centres, radii, (0, 30, 0, 30, -2, 0))
-    elapsed = time.perf_counter() - t
     k = rng.choice(10 ** 6, 300, replace=False)
     expect = [_ray_union(x[i], y[i], centres, radii, (0, 30, 0, 30, -2, 0)) for i in k]
     assert np.allclose(got[k], expect, rtol=0, atol=1e-13)
-    assert elapsed < 10.0                                # ~1.2 s measured
+    # its time (within 10 s) is benchmarks.performance.time_limits' chords
 
 
 # ---------------------------------------------------------------------------------------------
@@ -208,9 +205,7 @@ def test_cluster_converges_as_the_rays_double(alpha):
         assert diffs[1] < 1e-7
         assert diffs[0] < 1e-5
         assert diffs[2] < max(diffs[0] / 4, 1e-12)        # at least halving per doubling, to round-off
-    t = time.perf_counter()
-    absorbed_fraction(*CLUSTER_BEAMS[1], w0, alpha, centres, radii, box)
-    assert time.perf_counter() - t < 3.0                  # ~0.1 s measured at the default
+    # the default's time (within 3 s) is benchmarks.performance.time_limits' cluster_absorption
 
 
 def _brute_force(xc, yc, w0, alpha, centres, radii, box, n):

@@ -1,7 +1,6 @@
 """The path-exact analytic oracle (sphpetsc.analytic_path): against the validated closed-form
 static / constant-velocity solution, against an independent brute-force quad over emission time,
 superposition, time shift, decay after the laser is off, and speed on a raster."""
-import time
 import warnings
 
 import numpy as np
@@ -9,6 +8,7 @@ import pytest
 from scipy.integrate import quad
 from scipy.special import erfc
 
+from benchmarks.performance.raster_case import thirty_segment_raster as raster
 from sphpetsc import analytic, analytic_path
 from sphpetsc.path import ScanPath, Segment
 
@@ -28,26 +28,6 @@ def T_path(x, y, z, t, segments, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("error", analytic.AnalyticQuadratureWarning)
         return analytic_path.temperature_path(x, y, z, t, segments, **MAT, **kw)
-
-
-def raster(tracks=5, parts=5, length=40e-6, speed=0.16, hatch=20e-6, jump=1.0, dwell=1e-4,
-           power=POWER):
-    """A bidirectional raster from the origin along +x: ``tracks`` tracks of ``length`` at
-    ``speed`` (each in ``parts`` segments), laser-off hatch jumps along +y at ``jump`` m/s, and a
-    lit dwell of ``dwell`` s at the end of the middle track (5 tracks: 30 segments)."""
-    segs, t, x, y = [], 0.0, 0.0, 0.0
-    for i in range(tracks):
-        step = (length if i % 2 == 0 else -length) / parts
-        for _ in range(parts):
-            segs.append(Segment(t, t + abs(step) / speed, (x, y, 0.0), (x + step, y, 0.0), power))
-            t, x = segs[-1].t1, x + step
-        if i == tracks // 2:
-            segs.append(Segment(t, t + dwell, (x, y, 0.0), (x, y, 0.0), power))
-            t = segs[-1].t1
-        if i < tracks - 1:
-            segs.append(Segment(t, t + hatch / jump, (x, y, 0.0), (x, y + hatch, 0.0), 0.0))
-            t, y = segs[-1].t1, y + hatch
-    return segs
 
 
 def turn_path():
@@ -246,15 +226,12 @@ def test_unconverged_points_warn():
         analytic_path.temperature_path([20 * W0, 0.0], 0.0, 0.0, 2.5e-5, segs, **MAT, max_level=1)
 
 
-def test_speed_ten_thousand_points_on_a_raster():
+def test_ten_thousand_points_on_a_raster():
     # 10^4 points (a 25 x 25 lateral grid over the raster, 16 depths to 1.5 w0) at the raster's end.
     segs = raster()
     assert len(segs) == 30
     x, y, z = np.meshgrid(np.linspace(-20e-6, 60e-6, 25), np.linspace(-20e-6, 100e-6, 25),
                           np.linspace(0.0, 1.5e-5, 16), indexing="ij")
-    start = time.perf_counter()
     T = T_path(x, y, z, segs[-1].t1, segs)
-    elapsed = time.perf_counter() - start
-    print(f"\n10^4 points, {len(segs)}-segment raster: {elapsed:.2f} s")
+    # its time (within 20 s) is benchmarks.performance.time_limits' analytic_raster
     assert T.shape == x.shape and np.all(T > 0) and np.all(np.isfinite(T))
-    assert elapsed < 20.0

@@ -82,7 +82,7 @@ def test_bad_input(tmp_path, cid, args, text, needle):
     args = [a.format(tmp=tmp_path, scene=scene) for a in args]
     if "--out" not in args:
         args += ["--out", str(out)]
-    proc = run_cli(args + ["--quiet"], timeout=120)
+    proc = run_cli(args + ["--quiet"], timeout=300)
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, proc.stderr

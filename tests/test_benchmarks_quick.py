@@ -171,6 +171,26 @@ def test_path_step_benchmark_runs_and_records(tmp_path):
     assert (tmp_path / "path_step.md").read_text().count("path / static") == 1
 
 
+def test_time_limits_benchmark_runs_and_records(tmp_path):
+    """benchmarks.performance.time_limits at its quick sizes: every operation timed per repeat, its
+    case recorded, no limit checked (the limits are the full sizes'); bad --repeats exits 2."""
+    cmd = [sys.executable, "-m", "benchmarks.performance.time_limits", "--quick", "--results", str(tmp_path)]
+    proc = subprocess.run([*cmd, "--repeats", "2"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((tmp_path / "time_limits_quick.json").read_text())
+    ops = data["operations"]
+    assert sorted(ops) == ["analytic_raster", "chords", "cluster_absorption", "powder_setup"]
+    for r in ops.values():
+        assert len(r["seconds"]) == 2 and min(r["seconds"]) > 0
+        assert r["limit_s"] is None and r["holds"] is None
+    assert ops["powder_setup"]["case"]["particles"] > 1000
+    assert ops["analytic_raster"]["case"] == {"points": 400, "segments": 30}
+    assert 0.5 < ops["cluster_absorption"]["case"]["absorbed_fraction"] <= 1.0
+    assert (tmp_path / "time_limits_quick.md").read_text().count("| analytic T on a raster |") == 1
+    bad = subprocess.run([*cmd, "--repeats", "0"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert bad.returncode == 2 and "--repeats" in bad.stderr and "Traceback" not in bad.stderr
+
+
 @pytest.mark.alone             # no kernel faster than the bandwidth measured in the same run
 def test_step_bound_benchmark_runs_and_records(tmp_path):
     """benchmarks.performance.step_bound at its smoke size (the figures are the 1e6 run's): every

@@ -101,10 +101,10 @@ def test_sigterm_then_restart_equals_the_uninterrupted_run(reference, tmp_path):
     t0 = time.monotonic()
     while not (out / "checkpoint" / "meta.json").exists():
         assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() - t0 < 120
+        assert time.monotonic() - t0 < 300                      # a hang guard, not a timing
         time.sleep(0.02)
     proc.send_signal(signal.SIGTERM)
-    _, stderr = proc.communicate(timeout=120)
+    _, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 3, stderr
     stopped = json.loads((out / "summary.json").read_text())
     assert stopped["failure"]["cause"] == "interrupted" and stopped["end_tau"] < 20

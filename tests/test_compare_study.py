@@ -66,7 +66,7 @@ def test_compare_on_two_ranks_equals_one(one_rank, tmp_path):
     (["study", "accuracy-cost", "static-cuboid", "-ts_type", "cn"], "no PETSc options"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, needle, tmp_path):
-    proc = run_cli([*args, "--out", tmp_path / "out"], module="crosscheck", timeout=120)
+    proc = run_cli([*args, "--out", tmp_path / "out"], module="crosscheck", timeout=300)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr

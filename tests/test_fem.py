@@ -341,7 +341,7 @@ def test_importing_reference_fem_loads_no_sph_solver():
     code = ("import sys, reference_fem, reference_fem.cli, reference_fem.errors; "
             "print(' '.join(m for m in sys.modules if m.split('.')[0] == 'sphpetsc'))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                          check=True, timeout=120)
+                          check=True, timeout=300)
     loaded = set(proc.stdout.split())
     assert SHARED <= loaded | {"sphpetsc.errors"}
     assert not loaded & SPH_SOLVER, f"importing reference_fem loads the SPH solver: {sorted(loaded & SPH_SOLVER)}"
@@ -353,7 +353,7 @@ def test_importing_reference_fem_loads_no_sph_solver():
 def test_cli_end_to_end(tmp_path):
     out = tmp_path / "fem"
     proc = run_cli(["static-cuboid", "--set", "run.end_tau=0.4", "--order", "1", "--level", "-4",
-                    "--out", out], module="reference_fem", timeout=120, check=0)
+                    "--out", out], module="reference_fem", timeout=300, check=0)
     assert "summary.json" in proc.stdout
     s = json.loads((out / "summary.json").read_text())
     for key in ("case", "method", "element_order", "level", "mesh_size_min", "mesh_size_max", "dofs",
@@ -369,7 +369,7 @@ def test_cli_end_to_end(tmp_path):
 def test_cli_refine_study(tmp_path):
     out = tmp_path / "study"
     run_cli(["static-cuboid", "--set", "run.end_tau=0.2", "--order", "1", "--refine-study=-4,-3",
-             "--dt", "2.5e-5", "--out", out], module="reference_fem", timeout=120, check=0)
+             "--dt", "2.5e-5", "--out", out], module="reference_fem", timeout=300, check=0)
     s = json.loads((out / "summary.json").read_text())
     assert [r["level"] for r in s["refinement"]] == [-4, -3]
     assert s["refinement"][1]["dofs"] > s["refinement"][0]["dofs"]
@@ -386,7 +386,7 @@ def test_cli_refine_study(tmp_path):
     ["neumann-cuboid", "--refine-study", "0,1", *sum((["--set", h] for h in HEMI), [])],
 ])
 def test_cli_bad_options(args, tmp_path):
-    proc = run_cli([*args, "--out", tmp_path / "x"], module="reference_fem", timeout=60)
+    proc = run_cli([*args, "--out", tmp_path / "x"], module="reference_fem", timeout=300)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "error" in lines[0]

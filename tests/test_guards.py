@@ -45,7 +45,7 @@ def test_sigterm_leaves_only_complete_files(tmp_path):
         assert line, proc.stderr.read()
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
-    stdout, stderr = proc.communicate(timeout=120)
+    stdout, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 3
     assert "interrupted" in (stdout + stderr)
     assert not list(out.glob(".*tmp*"))

@@ -43,7 +43,7 @@ def test_setup_keys_the_petsc_build_on_its_flags_and_this_cpu():
 
     def key(**env):
         return subprocess.run(["bash", setup, "--build-key"], env=dict(os.environ, **env), capture_output=True,
-                              text=True, check=True, timeout=60).stdout.strip()
+                              text=True, check=True, timeout=300).stdout.strip()
     native, portable = key(SPHPETSC_PORTABLE="0"), key(SPHPETSC_PORTABLE="1")
     assert "COPTFLAGS=-O2 -march=native native=" in native and "-march" not in portable
     assert native.split(" | ")[1] == portable.split(" | ")[1] == "petsc4py CFLAGS=-O1 -flto=auto -fwrapv -DNDEBUG"

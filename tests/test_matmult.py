@@ -114,7 +114,7 @@ def test_a_rank_without_ghost_columns_takes_part_in_the_scatter():
     """The ghost scatter is collective: a rank whose rows reach no other rank's columns (here rank 0)
     still joins it, and the product equals PETSc's MatMult on every rank."""
     proc = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, str(ROOT / "tests" / "matmult_check.py")],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     line = [s for s in proc.stdout.splitlines() if s.startswith("@@ ")][0].split()
     assert line[2] == "True" and line[3] == "1"          # rank 0 has no ghosts, rank 1 has

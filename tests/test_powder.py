@@ -1,6 +1,5 @@
 """Powder layers (issue 14): the particles of the sphere union, floating spheres dropped, the beam
 through the gaps (Beer-Lambert along the solid parts of each column), energy, ranks."""
-import time
 
 import numpy as np
 import pytest
@@ -97,14 +96,10 @@ def test_powder_identical_on_any_number_of_ranks(tmp_path, ranks):
     assert sn["energy"]["relative_imbalance"] <= 1e-12
 
 
-def test_generated_bed_sets_up_1e5_particles_within_a_minute():
-    from mpi4py import MPI
-    from sphpetsc.simulation import set_up
-    s = load_scene("powder-layer", ["particles.per_side=80"])
-    t0 = time.perf_counter()
-    sim = set_up(s, ts_type="euler", comm=MPI.COMM_WORLD)
-    elapsed = time.perf_counter() - t0
-    assert sim.particles.n_solid >= 1e5 and elapsed < 60.0, (sim.particles.n_solid, elapsed)
+def test_generated_bed_at_80_per_side_has_1e5_particles():
+    # its set-up time (issue 14: within a minute) is benchmarks.performance.time_limits' powder_setup
+    p = build_particles(load_scene("powder-layer", ["particles.per_side=80"]))
+    assert p.n_solid >= 1e5, p.n_solid
 
 
 # The powder layer's default Laplacian is the fourth-order one (scene.METHOD_DEFAULTS: beam centre

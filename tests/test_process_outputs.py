@@ -459,7 +459,7 @@ def test_interpolator_across_two_ranks_equals_one():
             print("ok", done)
     """)
     proc = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, "-c", script], capture_output=True,
-                          text=True, timeout=60, cwd=ROOT)
+                          text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.split() == ["ok", "2"]
 

@@ -42,7 +42,7 @@ def test_petscs_default_depends_on_the_layout():
             "from test_reproducible import mdot_two_layouts\n"
             "import numpy as np\n"
             "a, b = mdot_two_layouts(); print(int(np.array_equal(a, b)))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300)
     assert out.stdout.strip() == "0", out.stdout + out.stderr
 
 

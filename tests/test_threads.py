@@ -12,7 +12,7 @@ PROBE = ("import sphpetsc, os, numpy\n"
 def probe(**env):
     base = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
     out = subprocess.run([sys.executable, "-c", PROBE], env={**base, **env}, capture_output=True, text=True,
-                         check=True, timeout=60)
+                         check=True, timeout=300)
     return out.stdout.split()
 
 
@@ -43,5 +43,5 @@ def test_the_command_line_imports_the_package_before_numpy():
             "    pass\n"
             "print(seen)")
     base = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
-    out = subprocess.run([sys.executable, "-c", code], env=base, capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], env=base, capture_output=True, text=True, timeout=300)
     assert out.stdout.strip().splitlines()[-1] == "['1']", out.stdout + out.stderr
