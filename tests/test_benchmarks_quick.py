@@ -91,7 +91,7 @@ def test_quick_benchmarks(tmp_path):
     assert data["mode"] == "quick"
 
     bw = data["bandwidth"]
-    above_cache = [e for e in bw["sizes"].values() if e["1_process"]["ws_bytes_total"] > 1e9]
+    above_cache = [e for e in bw["sizes"].values() if e["1_process"]["ws_bytes_total"] > 480 * 2 ** 20]   # the last-level cache
     assert above_cache
     for entry in bw["sizes"].values():
         for procs in ("1_process", "2_processes"):

@@ -67,7 +67,7 @@ FULL = {
 }
 QUICK = {
     "repeats": 5,
-    "bandwidth_ws": [1.3e9],
+    "bandwidth_ws": [6e8],                  # above the 480 MiB last-level cache, half the time of 1.3e9
     "bandwidth_repeats": 2,
     "kernel_min_s": 0.05,
     "segment_s": 0.25,
@@ -76,7 +76,7 @@ QUICK = {
     "pysph_integrators": ("evaluator",),
     "agreement_steps": 10,
     "setup_sizes": {"1e3": 12, "3e3": 18, "1e4": 27},
-    "setup_repeats": 5,
+    "setup_repeats": 3,
     "ranks_case": "41x41x21",
     "run_1e6": None,
     "run_repeats": 0,
