@@ -14,6 +14,7 @@ from scipy.spatial import cKDTree
 
 from . import absorption, absorption_spheres, merge, output
 from .kernels import SUPPORT
+from .plots import make_plots
 from .views import gather_rows, gather_views
 
 
@@ -118,7 +119,6 @@ def write_results(out_dir, sim, summary, observers, piece, snapshots=None, plots
         return
     files = [f for obs in observers for f in obs.finish(out_dir)]
     if figures is not None:
-        from .plots import make_plots          # matplotlib only for a run that draws (about 0.3 s to import)
         history = summary.get("beam_centre_history", [])
         files += make_plots(out_dir, scene, figures[0], sim.particles.dx, figures[1], history)
         summary["plots"] = [f for f in files if f.endswith(".png")]
