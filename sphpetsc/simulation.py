@@ -125,8 +125,7 @@ def make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, *, progress=N
                    wall_coupling=wall_coupling, wall_source=wall_source, ts_type=ts_type, dt=dt,
                    explicit_scaled=is_explicit(ts_type), temperature_bound=temperature_bound,
                    progress=progress, boundary_rule=audit_rule(ts_type),
-                   should_stop=should_stop, state_map=state_map, product=choice.product)
-    stepper.matmult = choice
+                   should_stop=should_stop, state_map=state_map, matmult=choice)
     return stepper
 
 

@@ -107,11 +107,12 @@ class Stepper:
 
     def __init__(self, *, comm, mat, heat_capacity, terms=(), wall_coupling=None, wall_source=None,
                  ts_type, dt, explicit_scaled, temperature_bound, progress=None,
-                 boundary_rule="trapezoid", should_stop=None, state_map=None, product=None):
+                 boundary_rule="trapezoid", should_stop=None, state_map=None, matmult=None):
         self.comm = comm
         self.map = state_map
         self.mat = mat                        # A = M^-1 L (explicit) or L (implicit)
-        self.product = mat if product is None else product   # what the explicit RHS multiplies with (matmult.py)
+        self.matmult = matmult                # matmult.ProductChoice: which product, and why (summary.json)
+        self.product = mat if matmult is None else matmult.product   # what the explicit RHS multiplies with
         self.M = heat_capacity                # Vec, J/K
         self.sources = [t for t in terms if isinstance(t, SourceTerm)]
         self.state_terms = [t for t in terms if isinstance(t, StateTerm)]
