@@ -357,7 +357,7 @@ class FaceTerms:
     def __init__(self, basis, facets, order):
         fb = FacetBasis(basis.mesh, basis.elem, facets=facets, intorder=2 * order + 2)
         self.dofs = fb.element_dofs                             # (nb, nf)
-        self.phi = np.array([fb.basis[i][0].value for i in range(fb.Nbfun)])   # (nb, nf, nq)
+        self.phi = np.array([np.asarray(fb.basis[i][0]) for i in range(fb.Nbfun)])   # (nb, nf, nq)
         self.ds = fb.dx                                         # (nf, nq)
         self.N = basis.N
         self.area = float(self.ds.sum())
