@@ -30,6 +30,7 @@
 #include <string.h>
 
 #define PREFETCH 256
+#define ROWS_AHEAD 16     /* the off-diagonal row pass: the rows whose ia, y and q it prefetches ahead */
 
 #if defined(__AVX512F__) && defined(__AVX512VL__)
 #include <immintrin.h>
@@ -86,13 +87,22 @@ static inline double row_avx512(int64_t i, const int32_t *restrict ia, const int
 }
 
 /* y[r] = (y[r] + A x) + q[r] over the listed rows only (the off-diagonal block's non-empty rows,
- * after the pattern loop has left their source to this pass). */
+ * after the pattern loop has left their source to this pass).  Those rows are scattered over the
+ * rank's range, so their ia, y and q are cache misses after the diagonal pass streamed the block:
+ * they are prefetched ROWS_AHEAD rows ahead (8, 16 and 32 measured alike, all faster than none). */
 void sph_matmult_rows_avx512(int64_t m, const int32_t *restrict rows, const int32_t *restrict ia,
                              const int32_t *restrict ja, const double *restrict a, const double *restrict x,
                              double *restrict y, const double *restrict q)
 {
     for (int64_t t = 0; t < m; t++) {
         int32_t r = rows[t];
+        if (t + ROWS_AHEAD < m) {             /* the listed rows are scattered: their ia, y, q miss */
+            int32_t f = rows[t + ROWS_AHEAD];
+            _mm_prefetch((const char *)(ia + f), _MM_HINT_T0);
+            _mm_prefetch((const char *)(y + f), _MM_HINT_T0);
+            if (q)
+                _mm_prefetch((const char *)(q + f), _MM_HINT_T0);
+        }
         double s = y[r] + row_avx512(r, ia, ja, a, x);
         y[r] = q ? s + q[r] : s;
     }
