@@ -57,8 +57,17 @@ class _MachineShare:
             if alone:
                 fcntl.flock(self.gate, fcntl.LOCK_UN)
 
+    def close(self):
+        self.gate.close()
+        self.share.close()
+
 
 _MACHINE = []
+
+
+def pytest_sessionfinish(session, exitstatus):
+    while _MACHINE:                          # each worker's lock files (a ResourceWarning at exit otherwise)
+        _MACHINE.pop().close()
 
 # Under xdist every MPI run shares the cores with the other workers' tests: MPICH's busy polling
 # throttled (as test_outputs_distributed does for its 8 ranks), so that a rank waiting for a
