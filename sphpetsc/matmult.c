@@ -89,7 +89,9 @@ static inline double row_avx512(int64_t i, const int32_t *restrict ia, const int
 /* y[r] = (y[r] + A x) + q[r] over the listed rows only (the off-diagonal block's non-empty rows,
  * after the pattern loop has left their source to this pass).  Those rows are scattered over the
  * rank's range, so their ia, y and q are cache misses after the diagonal pass streamed the block:
- * they are prefetched ROWS_AHEAD rows ahead (8, 16 and 32 measured alike, all faster than none). */
+ * they are prefetched ROWS_AHEAD rows ahead.  Timed alone after evicting the cache (2 ranks, 1e6)
+ * the pass took 0.86 of its time without (8 and 32 rows: 0.89, 0.88); inside the whole product the
+ * gain is under 1 %, within the noise of step_bound. */
 void sph_matmult_rows_avx512(int64_t m, const int32_t *restrict rows, const int32_t *restrict ia,
                              const int32_t *restrict ja, const double *restrict a, const double *restrict x,
                              double *restrict y, const double *restrict q)

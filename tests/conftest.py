@@ -69,6 +69,7 @@ def pytest_sessionfinish(session, exitstatus):
     while _MACHINE:                          # each worker's lock files (a ResourceWarning at exit otherwise)
         _MACHINE.pop().close()
 
+
 # Under xdist every MPI run shares the cores with the other workers' tests: MPICH's busy polling
 # throttled (as test_outputs_distributed does for its 8 ranks), so that a rank waiting for a
 # descheduled one yields the core instead of spinning on it (the same results; a third less CPU time
