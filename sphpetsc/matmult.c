@@ -4,8 +4,11 @@
  *     y  = A x     (add == 0: the diagonal block, the rows' own columns)
  *     y += A x     (add == 1: the off-diagonal block, over the ghost values)
  *
- * and, when q is not NULL, then y += q (the explicit step's source, added in the last pass so that
- * y = (A x) + q rounds as the product followed by PETSc's VecAXPY does, one pass over y fewer).
+ * and, in a row's last pass (``fin`` not NULL, see sph_finish), y += q (the explicit step's source,
+ * so that y = (A x) + q rounds as the product followed by PETSc's VecAXPY does, one pass over y
+ * fewer), and for the fused explicit Euler step y = u + dt ((A u) + q) (as VecAYPX would round it),
+ * with the largest |y| (the step's guard) gathered on the way: the step reads its state and writes
+ * the next one in the product's own pass, where PETSc's TSEULER adds an AYPX and a VecCopy.
  *
  * for a CSR block with int32 row offsets ia, column indices ja and double values a.  Each row's sum
  * is accumulated in double, in the order of its stored entries.
@@ -24,6 +27,7 @@
  * Rows of the frequent patterns (sph_row_patterns below) take the loops that sphpetsc/row_patterns.py
  * generates and appends to this file: masked vector loads of x instead of gathers. */
 
+#include <math.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -41,10 +45,45 @@
 
 int sph_matmult_have_avx512(void) { return HAVE_AVX512; }
 
+/* How a row's last pass ends it (a pass given NULL is not the row's last: y holds the partial sum).
+ * Layout shared with sphpetsc/matmult.py (_Finish). */
+typedef struct {
+    const double *q;      /* the source added to the row (NULL: none) */
+    const double *u;      /* the fused Euler step's state (NULL: a plain product) */
+    double dt;            /* its time step */
+    double max_abs;       /* out: the largest |y| of the rows finished (max over the passes) */
+    double nonfinite;     /* out: 0 while every finished y is finite (a sum of y - y) */
+} sph_finish;
+
+static inline void store(double *restrict y, int64_t r, double s, const sph_finish *fin, double *mx, double *bad)
+{
+    if (!fin) {
+        y[r] = s;
+        return;
+    }
+    double v = fin->q ? s + fin->q[r] : s;
+    if (fin->u) {
+        v = fin->u[r] + fin->dt * v;
+        double m = fabs(v);
+        *mx = m > *mx ? m : *mx;
+        *bad += v - v;
+    }
+    y[r] = v;
+}
+
+static inline void gathered(sph_finish *fin, double mx, double bad)
+{
+    if (fin && fin->u) {
+        fin->max_abs = mx > fin->max_abs ? mx : fin->max_abs;
+        fin->nonfinite += bad;
+    }
+}
+
 void sph_matmult_scalar(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja,
                         const double *restrict a, const double *restrict x, double *restrict y, int add,
-                        const double *restrict q)
+                        sph_finish *fin)
 {
+    double mx = 0.0, bad = 0.0;
     for (int64_t i = 0; i < n; i++) {
         double s = 0.0;
         int32_t k = ia[i], end = ia[i + 1];
@@ -56,9 +95,9 @@ void sph_matmult_scalar(int64_t n, const int32_t *restrict ia, const int32_t *re
         }
         for (; k < end; k++)
             s += a[k] * x[ja[k]];
-        s = add ? y[i] + s : s;
-        y[i] = q ? s + q[i] : s;
+        store(y, i, add ? y[i] + s : s, fin, &mx, &bad);
     }
+    gathered(fin, mx, bad);
 }
 
 #if HAVE_AVX512
@@ -86,7 +125,7 @@ static inline double row_avx512(int64_t i, const int32_t *restrict ia, const int
     return _mm512_reduce_add_pd(_mm512_add_pd(s0, s1));
 }
 
-/* y[r] = (y[r] + A x) + q[r] over the listed rows only (the off-diagonal block's non-empty rows,
+/* y[r] = (y[r] + A x) + q[r] (or its Euler step) over the listed rows only (the off-diagonal block's non-empty rows,
  * after the pattern loop has left their source to this pass).  Those rows are scattered over the
  * rank's range, so their ia, y and q are cache misses after the diagonal pass streamed the block:
  * they are prefetched ROWS_AHEAD rows ahead.  Timed alone after evicting the cache (2 ranks, 1e6)
@@ -94,8 +133,10 @@ static inline double row_avx512(int64_t i, const int32_t *restrict ia, const int
  * gain is under 1 %, within the noise of step_bound. */
 void sph_matmult_rows_avx512(int64_t m, const int32_t *restrict rows, const int32_t *restrict ia,
                              const int32_t *restrict ja, const double *restrict a, const double *restrict x,
-                             double *restrict y, const double *restrict q)
+                             double *restrict y, sph_finish *fin)
 {
+    const double *q = fin ? fin->q : NULL, *u = fin ? fin->u : NULL;
+    double mx = 0.0, bad = 0.0;
     for (int64_t t = 0; t < m; t++) {
         int32_t r = rows[t];
         if (t + ROWS_AHEAD < m) {             /* the listed rows are scattered: their ia, y, q miss */
@@ -104,21 +145,24 @@ void sph_matmult_rows_avx512(int64_t m, const int32_t *restrict rows, const int3
             _mm_prefetch((const char *)(y + f), _MM_HINT_T0);
             if (q)
                 _mm_prefetch((const char *)(q + f), _MM_HINT_T0);
+            if (u)
+                _mm_prefetch((const char *)(u + f), _MM_HINT_T0);
         }
-        double s = y[r] + row_avx512(r, ia, ja, a, x);
-        y[r] = q ? s + q[r] : s;
+        store(y, r, y[r] + row_avx512(r, ia, ja, a, x), fin, &mx, &bad);
     }
+    gathered(fin, mx, bad);
 }
 
 void sph_matmult_avx512(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja,
                         const double *restrict a, const double *restrict x, double *restrict y, int add,
-                        const double *restrict q)
+                        sph_finish *fin)
 {
+    double mx = 0.0, bad = 0.0;
     for (int64_t r = 0; r < n; r++) {
         double s = row_avx512(r, ia, ja, a, x);
-        s = add ? y[r] + s : s;
-        y[r] = q ? s + q[r] : s;
+        store(y, r, add ? y[r] + s : s, fin, &mx, &bad);
     }
+    gathered(fin, mx, bad);
 }
 #endif
 

@@ -116,7 +116,13 @@ def _compiled(text: str, stem: str) -> ctypes.CDLL:
 
 
 _P, _I64, _INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
-_ARGS = [_I64, _P, _P, _P, _P, _P, _INT, _P]          # n, ia, ja, a, x, y, add, q
+_ARGS = [_I64, _P, _P, _P, _P, _P, _INT, _P]          # n, ia, ja, a, x, y, add, finish
+
+
+class _Finish(ctypes.Structure):
+    """matmult.c's sph_finish: how a row's last pass ends it (the source, the fused Euler step)."""
+    _fields_ = [("q", _P), ("u", _P), ("dt", ctypes.c_double), ("max_abs", ctypes.c_double),
+                ("nonfinite", ctypes.c_double)]
 
 
 def library():
@@ -210,33 +216,49 @@ class CompiledProduct:
             index.destroy()
             x.destroy()
 
-    def _run(self, block: _Block, x: np.ndarray, y: np.ndarray, add: bool, plus: np.ndarray | None = None):
+    def _run(self, block: _Block, x: np.ndarray, y: np.ndarray, add: bool, finish):
         args = (block.rows, block.ia.ctypes.data, block.ja.ctypes.data, block.a.ctypes.data,
-                x.ctypes.data, y.ctypes.data, int(add), None if plus is None else plus.ctypes.data)
+                x.ctypes.data, y.ctypes.data, int(add), finish)
         if block is self.diag and self.patterns is not None:
             self._diag_fn(*args, self.patterns.kind.ctypes.data)
         elif block is self.off and self.off_rows is not None:
-            self._rows_fn(self.off_rows.size, self.off_rows.ctypes.data, *args[1:6], args[7])
+            self._rows_fn(self.off_rows.size, self.off_rows.ctypes.data, *args[1:6], finish)
         else:
             self._fn(*args)
 
-    def mult(self, x: PETSc.Vec, y: PETSc.Vec, plus: PETSc.Vec | None = None):
-        """y = A x, or y = (A x) + plus in the same pass (rounded as MatMult then VecAXPY would)."""
+    def _passes(self, x: PETSc.Vec, y: PETSc.Vec, finish):
+        """The product's passes, each row ended by ``finish`` (None: y = A x) in its last one."""
         self.calls += 1                       # PETSc's event log does not see this product
         scatter = self._scatter
-        q = None if plus is None else plus.getArray(readonly=True)
-        # the source goes in the last pass over a row: the off-diagonal block's where it has entries
-        # (the pattern loop defers it row by row, the gather loop to the whole off-diagonal pass)
+        ref = None if finish is None else ctypes.byref(finish)
+        # a row ends in its last pass: the off-diagonal block's where it has entries (the pattern
+        # loop defers those rows one by one, the gather loop leaves every row to the off-diagonal pass)
         last_is_off = scatter is not None and self.off is not None and self.off_rows is None
         if scatter is not None:
             scatter.begin(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
         xa = x.getArray(readonly=True)
         with y as ya:
-            self._run(self.diag, xa, ya, add=False, plus=None if last_is_off else q)
+            self._run(self.diag, xa, ya, add=False, finish=None if last_is_off else ref)
             if scatter is not None:
                 scatter.end(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
                 if self.off is not None:
-                    self._run(self.off, self.ghost_x.getArray(readonly=True), ya, add=True, plus=q)
+                    self._run(self.off, self.ghost_x.getArray(readonly=True), ya, add=True, finish=ref)
+
+    def mult(self, x: PETSc.Vec, y: PETSc.Vec, plus: PETSc.Vec | None = None):
+        """y = A x, or y = (A x) + plus in the same pass (rounded as MatMult then VecAXPY would)."""
+        finish = None
+        if plus is not None:
+            finish = _Finish(plus.getArray(readonly=True).ctypes.data, None, 0.0, 0.0, 0.0)
+        self._passes(x, y, finish)
+
+    def euler_step(self, u: PETSc.Vec, out: PETSc.Vec, dt: float, plus: PETSc.Vec | None = None) -> tuple:
+        """out = u + dt ((A u) + plus) in the product's own pass (rounded as the product, VecAXPY
+        and VecAYPX would): the explicit Euler step.  Returns (max |out|, whether every entry is
+        finite) over this rank's rows.  out must not be u."""
+        q = None if plus is None else plus.getArray(readonly=True).ctypes.data
+        finish = _Finish(q, u.getArray(readonly=True).ctypes.data, float(dt), 0.0, 0.0)
+        self._passes(u, out, finish)
+        return finish.max_abs, finish.nonfinite == 0.0
 
     def agreement(self, comm) -> float:
         """max |y - y_petsc| / max |y_petsc| for a random x (the same on any rank count: by global id)."""

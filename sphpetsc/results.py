@@ -66,6 +66,7 @@ def summarise(sim, marched, observers, t_total) -> dict:
         "solver": sim.stepper.solver_counts(),       # a restarted run's include those before it
         "energy": energy_summary(sim), "scene": scene.to_dict(), "warnings": [],
         "matmult": sim.stepper.matmult.to_dict(),
+        "step": {"kind": sim.stepper.step_kind, "reason": sim.stepper.step_reason},
     }
     if sim.stepper.matmult.agreement_failed:
         summary["warnings"].append(sim.stepper.matmult.reason)

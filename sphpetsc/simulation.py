@@ -85,8 +85,9 @@ def time_step(scene, ts_type, bound, allow_unstable=False) -> float:
 
 
 def make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, *, progress=None, should_stop=None,
-                 state_map=None):
-    """The Stepper for a problem: its terms, the wall audit, and the temperature guard."""
+                 state_map=None, fuse_euler=True):
+    """The Stepper for a problem: its terms, the wall audit, and the temperature guard
+    (``fuse_euler=False``: TSEULER even where the fused step applies, for the benchmarks' A/B)."""
     walls = problem.get("walls")
     wall_coupling = wall_source = None
     if walls is not None:
@@ -125,7 +126,7 @@ def make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, *, progress=N
                    wall_coupling=wall_coupling, wall_source=wall_source, ts_type=ts_type, dt=dt,
                    explicit_scaled=is_explicit(ts_type), temperature_bound=temperature_bound,
                    progress=progress, boundary_rule=audit_rule(ts_type),
-                   should_stop=should_stop, state_map=state_map, matmult=choice)
+                   should_stop=should_stop, state_map=state_map, matmult=choice, fuse_euler=fuse_euler)
     return stepper
 
 
@@ -194,6 +195,6 @@ def set_up(scene, *, ts_type, comm, allow_unstable=False, progress=None, should_
     timings["setup"] = sum(timings.values())
     walls = problem.get("walls")
     return Simulation(scene=scene, comm=comm, particles=particles, layout=layout, problem=problem,
-                      heat_capacity=heat_capacity, bound=bound, ts_type=stepper.ts.getType(), dt=dt,
+                      heat_capacity=heat_capacity, bound=bound, ts_type=stepper.ts_type, dt=dt,
                       stepper=stepper, wall_temperature=min(walls.temperatures, default=0.0) if walls else 0.0,
                       timings=timings, distribution=distribution, views=views)

@@ -2,7 +2,9 @@
 
 Two forms, chosen by the TS type (see notes/petsc-skfem-api.md 1.2):
 * explicit types (euler, rk, ssp): the RHS form dT/dt = A T + q with A = M^-1 L assembled
-  once (rows scaled), so a step is one MatMult and one AXPY;
+  once (rows scaled), so a step is one MatMult and one AXPY; euler with the compiled product and
+  constant properties takes the step in the product's own pass (fused_euler.py: a TS of type
+  python, PETSc's TSAdapt choosing the steps as for TSEULER);
 * implicit types (beuler, cn, theta, bdf, arkimex, ...): the IFunction form
   F = M udot - L u - S with Jacobian shift*M - L, which is symmetric positive definite, so CG +
   Jacobi is the default solver (any -ksp_type/-pc_type overrides).
@@ -22,6 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from petsc4py import PETSc
 
+from .fused_euler import FusedEuler
+from .fused_euler import Unavailable as FusedUnavailable
 from .terms import SourceTerm, StateTerm
 
 EXPLICIT_TYPES = ("euler", "rk", "ssp")
@@ -107,7 +111,7 @@ class Stepper:
 
     def __init__(self, *, comm, mat, heat_capacity, terms=(), wall_coupling=None, wall_source=None,
                  ts_type, dt, explicit_scaled, temperature_bound, progress=None,
-                 boundary_rule="trapezoid", should_stop=None, state_map=None, matmult=None):
+                 boundary_rule="trapezoid", should_stop=None, state_map=None, matmult=None, fuse_euler=True):
         self.comm = comm
         self.map = state_map
         self.mat = mat                        # A = M^-1 L (explicit) or L (implicit)
@@ -154,14 +158,16 @@ class Stepper:
             self._term_rows = np.unique(np.concatenate([np.asarray(t.rows, dtype=np.int64) for t in self.state_terms]))
             self._terms_T = np.full(self._work.size, np.nan)
             self._terms_buffer = np.empty(self._term_rows.size)
-        self.ts = self._make_ts()
+        self.fused = None                           # fused_euler.FusedEuler when the step is fused
+        self.step_kind = "petsc"                    # summary.json "step": which step ran, and why
+        self.ts = self._make_ts(fuse_euler)
         self._static_source = not any(s.moving for s in self.sources)
         self._source_on = True          # S (and q) hold a source; False: both are zero
         self._lit = None                # whether S holds the sources' fill (None: not set yet)
         self._set_source(0.0, self.dt)
 
     # -- set-up --------------------------------------------------------------------------
-    def _make_ts(self):
+    def _make_ts(self, fuse_euler: bool):
         ts = PETSc.TS().create(comm=self.comm)
         ts.setProblemType(PETSc.TS.ProblemType.LINEAR if not self.state_terms and self.map is None
                           else PETSc.TS.ProblemType.NONLINEAR)
@@ -192,7 +198,25 @@ class Stepper:
         ts.setPostStep(self._poststep)
         ts.setFromOptions()
         ts.setErrorIfStepFails(False)
+        self.step_reason = self._fuse(ts) if fuse_euler else "Stepper(fuse_euler=False)"
         return ts
+
+    def _fuse(self, ts) -> str:
+        """Make the TS's euler step the fused one (fused_euler.py) where it applies; says why (not)."""
+        if ts.getType() != "euler":
+            return f"the scheme is {ts.getType()}, not euler"
+        if not hasattr(self.product, "euler_step"):
+            return "PETSc's MatMult is the product (run.matmult)"
+        if self.map is not None or self.state_terms:
+            return "a temperature-dependent material or a state term: TSEULER evaluates them"
+        try:
+            fused = FusedEuler(self)
+        except FusedUnavailable as exc:
+            return str(exc)
+        ts.setType(PETSc.TS.Type.PYTHON)
+        ts.setPythonContext(fused)
+        self.fused, self.step_kind = fused, "fused-euler"
+        return "explicit Euler in the product's pass (TSPYTHON)"
 
     # -- the right-hand side ---------------------------------------------------------------
     def _conducted(self, u):
@@ -339,8 +363,10 @@ class Stepper:
 
     # -- hooks ---------------------------------------------------------------------------
     def _prestep(self, ts):
-        # the last good state: the one this step starts from (a guard stop or a failed step falls back to it)
-        ts.getSolution().copy(self.last_good)
+        # the last good state: the one this step starts from (a guard stop or a failed step falls
+        # back to it); the fused step leaves it in place of the state it read, without a copy
+        if self.fused is None:
+            ts.getSolution().copy(self.last_good)
         self._good = self.snapshot()
         if not self._static_source:
             t = ts.getTime()
@@ -377,7 +403,7 @@ class Stepper:
                     ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)   # (not over a reached t_out)
 
     def _guard(self, u):
-        tmax = u.norm(PETSc.NormType.INFINITY)
+        tmax = u.norm(PETSc.NormType.INFINITY) if self.fused is None else self.fused.global_max(self.comm)
         bound = self.temperature_bound(self.state)
         if not math.isfinite(tmax):
             return "non-finite temperature"

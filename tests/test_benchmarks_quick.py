@@ -194,8 +194,8 @@ def test_time_limits_benchmark_runs_and_records(tmp_path):
 @pytest.mark.alone             # no kernel faster than the bandwidth measured in the same run
 def test_step_bound_benchmark_runs_and_records(tmp_path):
     """benchmarks.performance.step_bound at its smoke size (the figures are the 1e6 run's): every
-    storage format timed on 1 rank and AIJ/SELL on 2, the bytes as stored, the same temperatures,
-    no kernel faster than its bound."""
+    storage format timed on 1 rank and the solver's (in its own step and in TSEULER's), AIJ and SELL
+    on 2, the bytes as stored, the same temperatures, no kernel faster than its bound."""
     proc = subprocess.run([sys.executable, "-m", "benchmarks.performance.step_bound", "--quick",
                            "--results", str(tmp_path)], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, f"stdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}"
@@ -203,10 +203,17 @@ def test_step_bound_benchmark_runs_and_records(tmp_path):
     a = data["analysis"]
     rows, nnz = a["rows"], a["nnz"]
     one, two = a["ranks"]["1"]["formats"], a["ranks"]["2"]["formats"]
-    assert set(one) >= {"solver", "aij", "sell", "c_f64_scalar", "f32_scalar"} and set(two) == {"solver", "aij", "sell"}
+    assert (set(one) >= {"solver", "solver_tseuler", "aij", "sell", "c_f64_scalar", "f32_scalar"}
+            and set(two) == {"solver", "solver_tseuler", "aij", "sell"})
     assert one["aij"]["stored_entries"] == nnz == two["aij"]["stored_entries"]
     assert one["solver"]["stored_entries"] == nnz == two["solver"]["stored_entries"]
     assert one["solver"]["read_bytes_terms"] == one["aij"]["read_bytes_terms"]     # the same arrays
+    # the solver's fused step reads its source and TSStep's own copy of the state; TSEULER's step
+    # also its AYPX, its copy back, the stepper's copy of the last good state and the guard's norm
+    n8 = 8 * rows
+    own = a["ranks"]["1"]["own_vec_read_bytes_per_step"]
+    assert own["solver"] == 2 * n8 and own["solver_tseuler"] == 7 * n8
+    assert a["ranks"]["1"]["vec_read_bytes_per_step"] == 8 * n8            # and PETSc's AXPY of the source
     assert one["sell"]["stored_entries"] >= nnz and one["f32_scalar"]["stored_entries"] == nnz - rows
     assert one["aij"]["read_bytes_terms"]["entries"] == 12 * nnz
     assert one["f32_scalar"]["read_bytes_terms"]["values"] == 4 * (nnz - rows)

@@ -82,9 +82,9 @@ def test_a_product_that_disagrees_falls_back_to_petsc():
 
 @pytest.mark.parametrize("ranks", [1, 2, 3])
 def test_runs_equal_petscs_on_any_rank_count(ranks, tmp_path):
-    """The whole run with the compiled loop against PETSc's MatMult, on 1 to
-    3 ranks (the off-diagonal block and its ghost scatter from 2 on): temperatures equal to
-    round-off, energy audit unchanged, and the summary says which product ran."""
+    """The whole run with the compiled loop (in the fused Euler step) against PETSc's MatMult (in
+    TSEULER), on 1 to 3 ranks (the off-diagonal block and its ghost scatter from 2 on): temperatures
+    equal to round-off, energy audit unchanged, and the summary says which product and step ran."""
     base = ["static-cuboid", *[a for s in SMALL for a in ("--set", s)], "--no-fields", "--quiet"]
     runs = {}
     modes = ["petsc", "native"]          # "auto" picks the same loop as "native" where AVX-512 builds (tested above)
@@ -93,10 +93,11 @@ def test_runs_equal_petscs_on_any_rank_count(ranks, tmp_path):
         run_cli([*base, "--set", f"run.matmult='{mode}'", "--out", out], ranks=ranks, check=0)
         runs[mode] = read_run(out)
     s_ref, f_ref = runs["petsc"]
-    assert s_ref["matmult"]["kind"] == "petsc"
+    assert s_ref["matmult"]["kind"] == "petsc" and s_ref["step"]["kind"] == "petsc"
     for mode in modes[1:]:
         s, f = runs[mode]
         assert s["matmult"]["kind"].startswith("compiled-"), s["matmult"]
+        assert s["step"]["kind"] == "fused-euler", s["step"]       # sphpetsc/fused_euler.py
         assert s["matmult"]["max_rel_diff_vs_petsc"] <= 1e-14
         assert np.max(np.abs(f["T"] - f_ref["T"])) <= 1e-13 * np.max(np.abs(f_ref["T"]))
         assert s["energy"]["relative_imbalance"] == pytest.approx(s_ref["energy"]["relative_imbalance"], abs=1e-12)

@@ -5,9 +5,10 @@ machinery: workers built by sphpetsc.simulation.set_up, timed round after round,
 * the compiled bandwidth kernels (benchmarks.performance.bandwidth: C sum, dot, 4-stream sum, copy,
   triad, PETSc's Vec dot, norms, AXPY) at the operator's own working set and above the last-level
   cache, on 1 process and on 2 at once;
-* the explicit step through PETSc TS (the product + AXPY of the source) and the bare product, on 1
-  rank in each format: the solver's own (sphpetsc.matmult: a compiled loop with software prefetch
-  over PETSc's AIJ arrays), PETSc AIJ's MatMult, PETSc SELL (MatConvert), the plain C CSR product
+* the explicit step through PETSc TS and the bare product, on 1 rank in each format: the solver's
+  own (sphpetsc.matmult: a compiled loop with software prefetch over PETSc's AIJ arrays) in the
+  solver's own step (sphpetsc.fused_euler: the Euler update in the product's pass) and in
+  PETSc's TSEULER step (the product, then AYPX and copies), PETSc AIJ's MatMult, PETSc SELL (MatConvert), the plain C CSR product
   (scalar, AVX-512) and single-precision values accumulated in double (scalar, AVX-512; spmv.py);
 * the step on 2 ranks (the solver's, AIJ, SELL).
 
@@ -37,9 +38,10 @@ from ..common import RESULTS, machine, record
 
 # 1 rank: the solver's own product (sphpetsc.matmult), PETSc's formats, then the benchmark's compiled
 # products (their AVX-512 loops when the compiler targets it)
-FORMATS_1 = ["solver", "aij", "sell", "c_f64_scalar", "c_f64_avx512", "f32_scalar", "f32_avx512"]
-FORMATS_2 = ["solver", "aij", "sell"]
-LABEL = {"solver": "the solver's (sphpetsc.matmult on AIJ's arrays)", "aij": "PETSc AIJ MatMult",
+FORMATS_1 = ["solver", "solver_tseuler", "aij", "sell", "c_f64_scalar", "c_f64_avx512", "f32_scalar", "f32_avx512"]
+FORMATS_2 = ["solver", "solver_tseuler", "aij", "sell"]
+LABEL = {"solver": "the solver's (sphpetsc.matmult on AIJ's arrays, the fused Euler step)",
+         "solver_tseuler": "the solver's product in PETSc's TSEULER step", "aij": "PETSc AIJ MatMult",
          "sell": "PETSc SELL (MatConvert)",
          "c_f64_scalar": "C CSR, double, scalar loop", "c_f64_avx512": "C CSR, double, AVX-512 gather",
          "f32_scalar": "C, float values + double diagonal, scalar", "f32_avx512": "C, float values + double diagonal, AVX-512"}
@@ -48,6 +50,8 @@ FULL = {"per_side": 126, "repeats": 7, "segment_s": 1.5, "kernel_min_s": 0.2, "b
 QUICK = {"per_side": 21, "repeats": 2, "segment_s": 0.05, "kernel_min_s": 0.01, "big_ws": 64e6,
          "agreement_steps": 5}
 TARGET_RATIO, TARGET_SPEEDUP = 1.2, 1.8
+# formats whose step's Vec passes are measured on their own (the others take TSEULER's with MatMult)
+OWN_STEP_TRAFFIC = ("solver", "solver_tseuler")
 
 
 def log(msg):
@@ -96,7 +100,7 @@ def start_workers(cfg, overrides, baseline):
     groups = {"1": (Worker(overrides, ranks=1, extra=["--no-scipy"]), formats_1()),
               "2": (Worker(overrides, ranks=2), FORMATS_2)}
     if baseline:
-        groups["1b"] = (Worker(overrides, ranks=1, extra=["--no-scipy"], python=baseline), FORMATS_2[1:])
+        groups["1b"] = (Worker(overrides, ranks=1, extra=["--no-scipy"], python=baseline), FORMATS_2[2:])
     return groups
 
 
@@ -127,19 +131,31 @@ def measure(cfg, overrides, baseline=None):
         load0 = load()
         res, cpu = rounds(engines, cfg["repeats"])
         load1 = load()
-        agree, traffic = {}, {}
+        agree, traffic, own_traffic = {}, {}, {}
         for g, (w, _) in groups.items():
             w("use", kind="aij")
             agree[g] = w("format_agreement", steps=cfg["agreement_steps"])
             if g != "1b":
-                traffic[g] = w("traffic")
+                traffic[g] = w("traffic")             # TSEULER's step with PETSc's MatMult (and its AXPY)
+                own_traffic[g] = {}
+                for kind in OWN_STEP_TRAFFIC:         # the compiled product's steps: their own Vec passes
+                    w("use", kind=kind)
+                    own_traffic[g][kind] = w("traffic")
+                w("use", kind="aij")
     finally:
         for w, _ in groups.values():
             w.close()
     traffic["1b"] = traffic["1"]                     # the same operator, the same bytes
     return {"info": info, "formats": formats, "builds": builds, "steps_per_segment": n, "rounds": res,
             "least_cpu_share": cpu, "load_average_before_after": [load0, load1], "agreement": agree,
-            "traffic": traffic}
+            "traffic": traffic, "own_traffic": own_traffic}
+
+
+def step_vec_bytes(traffic: dict) -> tuple:
+    """(read, all) bytes a step moves besides its products: its logged Vec passes and the source
+    the compiled product reads in its pass (worker.op_traffic)."""
+    tr = traffic["total"]
+    return (tr["ts_step_read_bytes"] - tr["matmult_read_bytes"], tr["ts_step_bytes"] - tr["matmult_bytes"])
 
 
 def group_analysis(m, cfg, g):
@@ -148,13 +164,12 @@ def group_analysis(m, cfg, g):
     res, r = m["rounds"], "1" if g == "1b" else g
     big = "2.6 GB" if cfg["big_ws"] > 1e9 else f"{cfg['big_ws'] / 1e6:g} MB"
     bw = kernel_rounds(merge_ws({"operator ws": res[f"{r}: bound operator"], big: res[f"{r}: bound big"]}))
-    tr = m["traffic"][g]["total"]
-    vec_read = tr["ts_step_read_bytes"] - tr["matmult_read_bytes"]      # the step's Vec reads
-    vec_all = tr["ts_step_bytes"] - tr["matmult_bytes"]
+    vec_read, vec_all = step_vec_bytes(m["traffic"][g])              # TSEULER's step
     y_store = 8 * m["info"]["rows"]
     per = {}
     for kind, f in m["formats"][g].items():
         read = f["read_bytes"]
+        vec_read, vec_all = step_vec_bytes(m["own_traffic"].get(g, {}).get(kind) or m["traffic"][g])
         ts, mult = res[f"{g}: ts {kind}"], res[f"{g}: mult {kind}"]
         per[kind] = {"label": LABEL[kind], "type": f["type"], "stored_entries": f["stored_entries"],
                      "read_bytes_terms": f["read_bytes_terms"], "matmult_read_bytes": read,
@@ -167,7 +182,10 @@ def group_analysis(m, cfg, g):
     aij_bound = per["aij"]["ts_vs_bound"]["bound_s"]
     for f in per.values():
         f["ts_over_aij_bound"] = f["ts_step_s"]["median"] / aij_bound
-    return {"bandwidth": bw, "traffic": m["traffic"][g], "formats": per, "vec_read_bytes_per_step": vec_read,
+    own = m["own_traffic"].get(g, {})
+    return {"bandwidth": bw, "traffic": m["traffic"][g], "own_traffic": own, "formats": per,
+            "vec_read_bytes_per_step": step_vec_bytes(m["traffic"][g])[0],
+            "own_vec_read_bytes_per_step": {k: step_vec_bytes(t)[0] for k, t in own.items()},
             "build": m["builds"][g]}
 
 
@@ -208,7 +226,7 @@ def analyse(m, cfg):
            "ranks": {g: group_analysis(m, cfg, g) for g in m["formats"]}}
     out["speedup_2_over_1"] = speedups(m["rounds"], "2", FORMATS_2)
     if "1b" in m["formats"]:
-        out["speedup_over_baseline_build"] = speedups(m["rounds"], "1", FORMATS_2[1:], ref="1b")
+        out["speedup_over_baseline_build"] = speedups(m["rounds"], "1", FORMATS_2[2:], ref="1b")
     out["bandwidth_2_over_1"] = (out["ranks"]["2"]["bandwidth"]["read"]["GBps"]["median"]
                                  / out["ranks"]["1"]["bandwidth"]["read"]["GBps"]["median"])
     one = out["ranks"]["1"]["formats"]
@@ -273,8 +291,12 @@ def table(res) -> str:
           "Bytes read: values 8 (float: 4) + column index 4 per stored entry (SELL: padding included), "
           "4 per row offset (SELL: per slice of 8 rows), x 8 and y's write-allocate 8 per row, the float "
           "form's double diagonal and M^-1 16 per row, on 2 ranks the off-diagonal block's offsets and "
-          "the ghosts; a step adds its Vec reads from PETSc's event log "
-          f"({a['ranks']['1']['vec_read_bytes_per_step'] / 1e6:.1f} MB on 1 rank). 'AIJ's bound': the step's "
+          "the ghosts; a step adds its Vec reads from PETSc's event log and the source its product reads "
+          f"(on 1 rank: {a['ranks']['1']['vec_read_bytes_per_step'] / 1e6:.1f} MB in TSEULER's step with "
+          "PETSc's MatMult, " + ", ".join(f"{v / 1e6:.1f} MB with {LABEL[k][0].lower()}{LABEL[k][1:]}"
+                                          for k, v in a['ranks']['1']['own_vec_read_bytes_per_step'].items())
+          + "). "
+          "'AIJ's bound': the step's "
           "time over the AIJ step's bound (a format that reads fewer bytes can go below 1).", "",
           "## Targets", "", "| target | measured | met |", "|---|---|---|"]
     for t in a["targets"]:

@@ -131,9 +131,11 @@ class Case:
                 "sph": self.scene.to_dict()["sph"], "effects": [name for name, _ in self.problem.effects]}
 
 
-def make_stepper(case: Case, dt: float) -> Stepper:
-    """The Stepper exactly as the solver builds it for an explicit run (simulation.make_stepper)."""
-    stepper = simulation.make_stepper(case.scene, case.problem, case.M, "euler", dt, case.comm)
+def make_stepper(case: Case, dt: float, fuse_euler: bool = True) -> Stepper:
+    """The Stepper exactly as the solver builds it for an explicit run (simulation.make_stepper);
+    ``fuse_euler=False``: with PETSc's TSEULER step (the one other products are timed in)."""
+    stepper = simulation.make_stepper(case.scene, case.problem, case.M, "euler", dt, case.comm,
+                                      fuse_euler=fuse_euler)
     T = case.M.duplicate()
     T.set(0.0)
     stepper.start(T)
@@ -158,12 +160,17 @@ class Worker:
         if dt == "auto" or dt > self.case.bound.dt_stable:
             dt = 0.9 * self.case.bound.dt_stable
         self.dt = float(dt)
-        self.stepper = make_stepper(self.case, self.dt)
+        # the solver's own step (fused_euler.py where it applies), and TSEULER, which every other
+        # format is timed in ("use")
+        self.solver_stepper = self.stepper = make_stepper(self.case, self.dt)
+        self.tseuler_stepper = make_stepper(self.case, self.dt, fuse_euler=False)
         self.y = self.case.mat.createVecLeft()
         # name -> what a product multiplies with (op_formats): "solver" is the explicit step's own
-        # product (sphpetsc.matmult: the compiled loop, or PETSc's Mat where it falls back), "aij"
-        # PETSc's MatMult on the same matrix
-        self.formats = {"solver": self.stepper.product, "aij": self.case.mat}
+        # product (sphpetsc.matmult: the compiled loop, or PETSc's Mat where it falls back) in the
+        # solver's step, "solver_tseuler" the same product in TSEULER's step, "aij" PETSc's MatMult
+        # on the same matrix
+        self.formats = {"solver": self.stepper.product, "solver_tseuler": self.stepper.product,
+                        "aij": self.case.mat}
         self.mult_mat = self.stepper.product
 
     # -- engines ---------------------------------------------------------------------------
@@ -464,8 +471,11 @@ class Worker:
         return {"formats": out}
 
     def op_use(self, kind):
+        """``kind``'s product in the steps and products from now on: "solver" in the solver's own
+        step, every other one in TSEULER's."""
+        self.stepper = self.solver_stepper if kind == "solver" else self.tseuler_stepper
         self.mult_mat = self.stepper.product = self.formats[kind]
-        return {"kind": kind}
+        return {"kind": kind, "step": self.stepper.step_kind}
 
     def op_format_agreement(self, steps):
         """Each format's T after ``steps`` steps from T = 0, against AIJ's (max |diff| / max |T|)."""
