@@ -5,8 +5,8 @@ pass), then VecAYPX into a work vector and VecCopy back into the state; the step
 of the state the step starts from (the last good state) and a norm (the guard).  Those are four
 passes over the state besides the product's own, and on 2 ranks they shortened the step's speed-up
 (the product's 1.83, the step's 1.78 in benchmarks/results/step_bound.md of 2026-12-24).  Here the
-product writes u + dt (A u + q) into a second buffer and returns max |u_new| on the way
-(matmult.CompiledProduct.euler_step); the state Vec then takes that buffer (VecPlaceArray) and the
+product writes u + dt (A u + q) into a second buffer and returns max |u_new| and the audit's wall
+power on the way (matmult.CompiledProduct.euler_step); the state Vec then takes that buffer (VecPlaceArray) and the
 last good state the one the step read: no pass over the state but the product's.
 
 The step is TSStep_Euler's (PETSc's src/ts/impls/explicit/euler/euler.c) but for the vector work:
@@ -68,9 +68,10 @@ def _check(code: int, call: str):
 class FusedEuler:
     """The TSPYTHON context: ``step`` is explicit Euler with the product's fused pass.
 
-    ``stepper`` (stepping.Stepper) gives the product, the source q (``_source_on``) and the last
-    good state's Vec; after each step ``max_abs`` and ``finite`` describe the new state of this
-    rank's rows (the guard reads them instead of a norm)."""
+    ``stepper`` (stepping.Stepper) gives the product, the source q (``_source_on``), the last
+    good state's Vec and the wall rows of the energy audit; after each step ``max_abs`` and
+    ``finite`` describe the new state of this rank's rows (the guard reads them instead of a norm)
+    and ``wall_sum`` is their w . T (the audit reads it instead of its own pass)."""
 
     def __init__(self, stepper):
         self.stepper = stepper
@@ -79,7 +80,10 @@ class FusedEuler:
         self._buffers = (np.empty(n), np.empty(n))
         self._placed = None                 # (state Vec, last good Vec) holding the buffers
         self._current = 0                   # the buffer the state holds
-        self.max_abs, self.finite = 0.0, True
+        # the energy audit's wall power w . T at the new state, summed in the same pass
+        wall = stepper._wall_row
+        self.wall = None if wall is None else stepper.product.wall_rows(wall.indices, wall.data)
+        self.max_abs, self.finite, self.wall_sum = 0.0, True, 0.0
 
     # -- the buffers ---------------------------------------------------------------------
     def bind(self, u: PETSc.Vec, good: PETSc.Vec):
@@ -114,7 +118,8 @@ class FusedEuler:
         _check(lib.TSGetAdapt(ts_h, ctypes.byref(adapt)), "TSGetAdapt")
         t, h = ts.getTime(), ts.getTimeStep()
         # the new state goes into the last good state's buffer (u stays the state until accepted)
-        self.max_abs, self.finite = st.product.euler_step(u, good, h, plus=st.q if st._source_on else None)
+        self.max_abs, self.finite, self.wall_sum = st.product.euler_step(
+            u, good, h, plus=st.q if st._source_on else None, wall=self.wall)
         ok, next_h, accept = ctypes.c_int(1), ctypes.c_double(h), ctypes.c_int(1)
         _check(lib.TSAdaptCheckStage(adapt, ts_h, t, ctypes.c_void_p(u.handle), ctypes.byref(ok)), "TSAdaptCheckStage")
         if ok.value:

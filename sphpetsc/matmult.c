@@ -51,11 +51,21 @@ typedef struct {
     const double *q;      /* the source added to the row (NULL: none) */
     const double *u;      /* the fused Euler step's state (NULL: a plain product) */
     double dt;            /* its time step */
-    double max_abs;       /* out: the largest |y| of the rows finished (max over the passes) */
-    double nonfinite;     /* out: 0 while every finished y is finite (a sum of y - y) */
+    const int32_t *wall_rows;   /* the fused step: the rows this pass ends whose new y the wall power */
+    const double *wall_w;       /* weighs (the energy audit's sum w . T), ascending, and the weights */
+    int64_t wall_n;
+    double max_abs;       /* out: the largest |y| of the rows ended */
+    double nonfinite;     /* out: 0 while every ended y is finite (a sum of y - y) */
+    double wall_sum;      /* out: sum of wall_w y over wall_rows, in row order */
 } sph_finish;
 
-static inline void store(double *restrict y, int64_t r, double s, const sph_finish *fin, double *mx, double *bad)
+/* The per-pass accumulators of the fused step, kept in registers. */
+typedef struct {
+    double mx, bad, wall;
+    int64_t k;
+} sph_acc;
+
+static inline void store(double *restrict y, int64_t r, double s, const sph_finish *fin, sph_acc *acc)
 {
     if (!fin) {
         y[r] = s;
@@ -65,17 +75,20 @@ static inline void store(double *restrict y, int64_t r, double s, const sph_fini
     if (fin->u) {
         v = fin->u[r] + fin->dt * v;
         double m = fabs(v);
-        *mx = m > *mx ? m : *mx;
-        *bad += v - v;
+        acc->mx = m > acc->mx ? m : acc->mx;
+        acc->bad += v - v;
+        if (acc->k < fin->wall_n && fin->wall_rows[acc->k] == r)
+            acc->wall += fin->wall_w[acc->k++] * v;
     }
     y[r] = v;
 }
 
-static inline void gathered(sph_finish *fin, double mx, double bad)
+static inline void gathered(sph_finish *fin, const sph_acc *acc)
 {
     if (fin && fin->u) {
-        fin->max_abs = mx > fin->max_abs ? mx : fin->max_abs;
-        fin->nonfinite += bad;
+        fin->max_abs = acc->mx;
+        fin->nonfinite = acc->bad;
+        fin->wall_sum = acc->wall;
     }
 }
 
@@ -83,7 +96,7 @@ void sph_matmult_scalar(int64_t n, const int32_t *restrict ia, const int32_t *re
                         const double *restrict a, const double *restrict x, double *restrict y, int add,
                         sph_finish *fin)
 {
-    double mx = 0.0, bad = 0.0;
+    sph_acc acc = {0.0, 0.0, 0.0, 0};
     for (int64_t i = 0; i < n; i++) {
         double s = 0.0;
         int32_t k = ia[i], end = ia[i + 1];
@@ -95,9 +108,9 @@ void sph_matmult_scalar(int64_t n, const int32_t *restrict ia, const int32_t *re
         }
         for (; k < end; k++)
             s += a[k] * x[ja[k]];
-        store(y, i, add ? y[i] + s : s, fin, &mx, &bad);
+        store(y, i, add ? y[i] + s : s, fin, &acc);
     }
-    gathered(fin, mx, bad);
+    gathered(fin, &acc);
 }
 
 #if HAVE_AVX512
@@ -136,7 +149,7 @@ void sph_matmult_rows_avx512(int64_t m, const int32_t *restrict rows, const int3
                              double *restrict y, sph_finish *fin)
 {
     const double *q = fin ? fin->q : NULL, *u = fin ? fin->u : NULL;
-    double mx = 0.0, bad = 0.0;
+    sph_acc acc = {0.0, 0.0, 0.0, 0};
     for (int64_t t = 0; t < m; t++) {
         int32_t r = rows[t];
         if (t + ROWS_AHEAD < m) {             /* the listed rows are scattered: their ia, y, q miss */
@@ -148,21 +161,21 @@ void sph_matmult_rows_avx512(int64_t m, const int32_t *restrict rows, const int3
             if (u)
                 _mm_prefetch((const char *)(u + f), _MM_HINT_T0);
         }
-        store(y, r, y[r] + row_avx512(r, ia, ja, a, x), fin, &mx, &bad);
+        store(y, r, y[r] + row_avx512(r, ia, ja, a, x), fin, &acc);
     }
-    gathered(fin, mx, bad);
+    gathered(fin, &acc);
 }
 
 void sph_matmult_avx512(int64_t n, const int32_t *restrict ia, const int32_t *restrict ja,
                         const double *restrict a, const double *restrict x, double *restrict y, int add,
                         sph_finish *fin)
 {
-    double mx = 0.0, bad = 0.0;
+    sph_acc acc = {0.0, 0.0, 0.0, 0};
     for (int64_t r = 0; r < n; r++) {
         double s = row_avx512(r, ia, ja, a, x);
-        store(y, r, add ? y[r] + s : s, fin, &mx, &bad);
+        store(y, r, add ? y[r] + s : s, fin, &acc);
     }
-    gathered(fin, mx, bad);
+    gathered(fin, &acc);
 }
 #endif
 

@@ -121,8 +121,19 @@ _ARGS = [_I64, _P, _P, _P, _P, _P, _INT, _P]          # n, ia, ja, a, x, y, add,
 
 class _Finish(ctypes.Structure):
     """matmult.c's sph_finish: how a row's last pass ends it (the source, the fused Euler step)."""
-    _fields_ = [("q", _P), ("u", _P), ("dt", ctypes.c_double), ("max_abs", ctypes.c_double),
-                ("nonfinite", ctypes.c_double)]
+    _fields_ = [("q", _P), ("u", _P), ("dt", ctypes.c_double), ("wall_rows", _P), ("wall_w", _P),
+                ("wall_n", _I64), ("max_abs", ctypes.c_double), ("nonfinite", ctypes.c_double),
+                ("wall_sum", ctypes.c_double)]
+
+
+@dataclass
+class WallRows:
+    """Rows and weights of a dot product w . y that the fused step sums in its own pass (the energy
+    audit's wall power): split by the pass that ends each row, ascending (matmult.c's ``store``)."""
+    diag_rows: np.ndarray          # int32
+    diag_w: np.ndarray
+    off_rows: np.ndarray
+    off_w: np.ndarray
 
 
 def library():
@@ -226,39 +237,60 @@ class CompiledProduct:
         else:
             self._fn(*args)
 
-    def _passes(self, x: PETSc.Vec, y: PETSc.Vec, finish):
-        """The product's passes, each row ended by ``finish`` (None: y = A x) in its last one."""
+    def _last_is_off(self) -> bool:
+        """Whether every row ends in the off-diagonal pass (the gather loop on several ranks); else
+        a row ends in the diagonal pass, or in the row pass where the pattern loop deferred it."""
+        return self._scatter is not None and self.off is not None and self.off_rows is None
+
+    def _passes(self, x: PETSc.Vec, y: PETSc.Vec, diag_finish, off_finish):
+        """The product's passes; each row ended in its last one by that pass's finish (None: y = A x)."""
         self.calls += 1                       # PETSc's event log does not see this product
         scatter = self._scatter
-        ref = None if finish is None else ctypes.byref(finish)
-        # a row ends in its last pass: the off-diagonal block's where it has entries (the pattern
-        # loop defers those rows one by one, the gather loop leaves every row to the off-diagonal pass)
-        last_is_off = scatter is not None and self.off is not None and self.off_rows is None
         if scatter is not None:
             scatter.begin(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
         xa = x.getArray(readonly=True)
         with y as ya:
-            self._run(self.diag, xa, ya, add=False, finish=None if last_is_off else ref)
+            self._run(self.diag, xa, ya, add=False, finish=diag_finish)
             if scatter is not None:
                 scatter.end(x, self.ghost_x, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
                 if self.off is not None:
-                    self._run(self.off, self.ghost_x.getArray(readonly=True), ya, add=True, finish=ref)
+                    self._run(self.off, self.ghost_x.getArray(readonly=True), ya, add=True, finish=off_finish)
 
     def mult(self, x: PETSc.Vec, y: PETSc.Vec, plus: PETSc.Vec | None = None):
         """y = A x, or y = (A x) + plus in the same pass (rounded as MatMult then VecAXPY would)."""
         finish = None
         if plus is not None:
-            finish = _Finish(plus.getArray(readonly=True).ctypes.data, None, 0.0, 0.0, 0.0)
-        self._passes(x, y, finish)
+            finish = ctypes.byref(_Finish(q=plus.getArray(readonly=True).ctypes.data))
+        self._passes(x, y, None if self._last_is_off() else finish, finish)
 
-    def euler_step(self, u: PETSc.Vec, out: PETSc.Vec, dt: float, plus: PETSc.Vec | None = None) -> tuple:
+    def wall_rows(self, rows: np.ndarray, weights: np.ndarray) -> WallRows:
+        """``rows`` (ascending) and their weights, split by the pass that ends each row."""
+        rows = np.asarray(rows, dtype=np.int32)
+        in_off = np.zeros(rows.size, dtype=bool)
+        if self._last_is_off():
+            in_off[:] = True
+        elif self.off is not None and self.off_rows is not None:
+            in_off = (self.patterns.kind[rows] & row_patterns.DEFER_SOURCE) != 0
+        w = np.asarray(weights, dtype=float)
+        return WallRows(rows[~in_off].copy(), w[~in_off].copy(), rows[in_off].copy(), w[in_off].copy())
+
+    def euler_step(self, u: PETSc.Vec, out: PETSc.Vec, dt: float, plus: PETSc.Vec | None = None,
+                   wall: WallRows | None = None) -> tuple:
         """out = u + dt ((A u) + plus) in the product's own pass (rounded as the product, VecAXPY
         and VecAYPX would): the explicit Euler step.  Returns (max |out|, whether every entry is
-        finite) over this rank's rows.  out must not be u."""
+        finite, sum of wall's weights times out) over this rank's rows.  out must not be u."""
         q = None if plus is None else plus.getArray(readonly=True).ctypes.data
-        finish = _Finish(q, u.getArray(readonly=True).ctypes.data, float(dt), 0.0, 0.0)
-        self._passes(u, out, finish)
-        return finish.max_abs, finish.nonfinite == 0.0
+        base = {"q": q, "u": u.getArray(readonly=True).ctypes.data, "dt": float(dt)}
+        diag, off = _Finish(**base), _Finish(**base)
+        if wall is not None:
+            for f, rows, w in ((diag, wall.diag_rows, wall.diag_w), (off, wall.off_rows, wall.off_w)):
+                f.wall_rows, f.wall_w, f.wall_n = rows.ctypes.data, w.ctypes.data, rows.size
+        last_is_off = self._last_is_off()
+        ran_off = self._scatter is not None and self.off is not None
+        self._passes(u, out, None if last_is_off else ctypes.byref(diag), ctypes.byref(off))
+        ended = ([] if last_is_off else [diag]) + ([off] if ran_off else [])
+        return (max(f.max_abs for f in ended), all(f.nonfinite == 0.0 for f in ended),
+                sum(f.wall_sum for f in ended))
 
     def agreement(self, comm) -> float:
         """max |y - y_petsc| / max |y_petsc| for a random x (the same on any rank count: by global id)."""

@@ -145,7 +145,7 @@ def source(patterns: tuple, x_stride: tuple = ()) -> str:
             "                          const double *restrict a, const double *restrict x, double *restrict y, int add,",
             "                          sph_finish *fin, const uint8_t *restrict kind)",
             "{",
-            "    double mx = 0.0, bad = 0.0;",
+            "    sph_acc acc = {0.0, 0.0, 0.0, 0};",
             "    for (int64_t r = 0; r < n; r++) {",
             "        const int32_t kb = ia[r];",
             "        double s;",
@@ -153,9 +153,9 @@ def source(patterns: tuple, x_stride: tuple = ()) -> str:
     out += [f"        case {i}: s = row_p{i}(ja + kb, a + kb, x); break;" for i in range(len(patterns))]
     out += ["        default: s = row_avx512(r, ia, ja, a, x);",
             "        }",
-            f"        store(y, r, add ? y[r] + s : s, (kind[r] & {DEFER_SOURCE}) ? NULL : fin, &mx, &bad);",
+            f"        store(y, r, add ? y[r] + s : s, (kind[r] & {DEFER_SOURCE}) ? NULL : fin, &acc);",
             "    }",
-            "    gathered(fin, mx, bad);",
+            "    gathered(fin, &acc);",
             "}",
             "#endif", ""]
     return "\n".join(out)

@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 from petsc4py import PETSc
 
 from .fused_euler import FusedEuler
@@ -122,12 +123,15 @@ class Stepper:
         self.state_terms = [t for t in terms if isinstance(t, StateTerm)]
         self.wall_coupling = wall_coupling
         # the audit's wall power is a dot product over the rows the walls couple to (those within the
-        # support of a wall: a few percent of the body), not over every row
-        self._wall_rows = self._wall_weights = None
+        # support of a wall: a few percent of the body), not over every row: a one-row sparse matrix
+        # (scipy's compiled product: no temporaries, 0.07 against 0.13 ms for numpy's gather and sum
+        # at 1e6, 92k wall rows; and no BLAS threads)
+        self._wall_row = None
         if wall_coupling is not None:
             weights = wall_coupling.getArray(readonly=True)
-            self._wall_rows = np.flatnonzero(weights)
-            self._wall_weights = weights[self._wall_rows].copy()
+            rows = np.flatnonzero(weights)
+            self._wall_row = sp.csr_matrix((weights[rows], rows, np.array([0, rows.size])),
+                                           shape=(1, weights.size))
         self.wall_source = wall_source
         self._wall_source_power = wall_source.sum() if wall_source is not None else 0.0
         self.ts_type, self.dt, self.explicit = ts_type, dt, explicit_scaled
@@ -335,15 +339,16 @@ class Stepper:
         self.state.source_power = self.comm.allreduce(local)
 
     # -- energy audit ----------------------------------------------------------------------
-    def _powers(self, t, u) -> dict:
+    def _powers(self, t, u, wall_local: float | None = None) -> dict:
         """Powers into the body that the audit integrates over each step: the walls' (as outflow)
-        and each state term's, W (all ranks)."""
+        and each state term's, W (all ranks).  ``wall_local``: this rank's wall_coupling . T at u,
+        when the step has summed it already (the fused step)."""
         out = {}
         if self.wall_coupling is not None:
             # wall_coupling (<= 0) . T + the walls' source: the power flowing into the body from the walls
-            T = self._conducted(u).getArray(readonly=True)
-            local = float(np.sum(self._wall_weights * T[self._wall_rows]))   # no BLAS: threads
-            out["boundary"] = -(self.comm.allreduce(local) + self._wall_source_power)
+            if wall_local is None:
+                wall_local = float((self._wall_row @ self._conducted(u).getArray(readonly=True))[0])
+            out["boundary"] = -(self.comm.allreduce(wall_local) + self._wall_source_power)
         if self.state_terms:
             T = self._rise(u, terms_only=True)
             for term in self.state_terms:
@@ -377,7 +382,7 @@ class Stepper:
         t_new = ts.getTime()
         u = ts.getSolution()
         st.deposited_J += st.source_power * (t_new - st.t)
-        self._integrate(t_new - st.t, self._powers(t_new, u))
+        self._integrate(t_new - st.t, self._powers(t_new, u, None if self.fused is None else self.fused.wall_sum))
         st.step += 1
         st.t = t_new
         cause = self._guard(u)

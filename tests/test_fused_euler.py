@@ -1,11 +1,15 @@
 """The explicit Euler step in the product's own pass (sphpetsc/fused_euler.py): the same steps, the
 same temperatures and the same energy as PETSc's TSEULER step with the same product, the same last
 good state when the guard stops a run, and TSEULER wherever the fused step does not apply."""
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from mpi4py import MPI
 
 from benchmarks.performance.petsc_builds import petsc_cc_flags
+from conftest import MPIEXEC, ROOT
 from sphpetsc import matmult
 from sphpetsc.scene import load_scene
 from sphpetsc.simulation import make_stepper, set_up
@@ -111,3 +115,17 @@ def test_tseuler_where_the_fused_step_does_not_apply(extra, ts_type, why):
     assert simulation("static-cuboid").stepper.step_kind == "fused-euler"
     st = simulation("static-cuboid", *extra, ts_type=ts_type).stepper
     assert st.step_kind == "petsc" and why in st.step_reason
+
+
+@pytest.mark.parametrize("ranks, per_side", [(2, 13), (2, 21), (3, 21)])
+def test_fused_step_equals_tseuler_on_several_ranks(ranks, per_side):
+    """The off-diagonal pass ends the rows next to other ranks (all of them without row patterns):
+    the same temperatures and the same wall energy as TSEULER, whichever pass ends a wall row."""
+    proc = subprocess.run([str(MPIEXEC), "-n", str(ranks), sys.executable, str(ROOT / "tests" / "fused_euler_check.py"),
+                           str(per_side)], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    equal, t_diff, wall_diff, steps_fused, steps_plain, wall = [s for s in proc.stdout.splitlines()
+                                                                if s.startswith("@@ ")][0].split()[1:]
+    assert (equal == "True") if CONTRACTS else float(t_diff) <= 1e-14
+    assert float(wall_diff) <= 1e-13 and abs(float(wall)) > 0
+    assert steps_fused == steps_plain == "10"
