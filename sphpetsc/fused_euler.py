@@ -6,8 +6,10 @@ of the state the step starts from (the last good state) and a norm (the guard). 
 passes over the state besides the product's own, and on 2 ranks they shortened the step's speed-up
 (the product's 1.83, the step's 1.78 in benchmarks/results/step_bound.md of 2026-12-24).  Here the
 product writes u + dt (A u + q) into a second buffer and returns max |u_new| and the audit's wall
-power on the way (matmult.CompiledProduct.euler_step); the state Vec then takes that buffer (VecPlaceArray) and the
-last good state the one the step read: no pass over the state but the product's.
+power on the way (matmult.CompiledProduct.euler_step); the state Vec then takes that buffer
+(VecPlaceArray) and the last good state the one the step read.  What remains besides the product is
+the copy TSStep itself makes of every step's start (ts->vec_sol0, for a roll-back; out of
+petsc4py's reach), one pass that scales with the rows.
 
 The step is TSStep_Euler's (PETSc's src/ts/impls/explicit/euler/euler.c) but for the vector work:
 the same TSAdaptCheckStage, the same TSAdaptChoose for the next step (MATCHSTEP's shortening of the
