@@ -285,12 +285,10 @@ class CompiledProduct:
         if wall is not None:
             for f, rows, w in ((diag, wall.diag_rows, wall.diag_w), (off, wall.off_rows, wall.off_w)):
                 f.wall_rows, f.wall_w, f.wall_n = rows.ctypes.data, w.ctypes.data, rows.size
-        last_is_off = self._last_is_off()
-        ran_off = self._scatter is not None and self.off is not None
-        self._passes(u, out, None if last_is_off else ctypes.byref(diag), ctypes.byref(off))
-        ended = ([] if last_is_off else [diag]) + ([off] if ran_off else [])
-        return (max(f.max_abs for f in ended), all(f.nonfinite == 0.0 for f in ended),
-                sum(f.wall_sum for f in ended))
+        self._passes(u, out, None if self._last_is_off() else ctypes.byref(diag), ctypes.byref(off))
+        # a pass that ended no row left its accumulators at zero
+        return (max(diag.max_abs, off.max_abs), diag.nonfinite == 0.0 and off.nonfinite == 0.0,
+                diag.wall_sum + off.wall_sum)
 
     def agreement(self, comm) -> float:
         """max |y - y_petsc| / max |y_petsc| for a random x (the same on any rank count: by global id)."""
