@@ -85,9 +85,10 @@ def time_step(scene, ts_type, bound, allow_unstable=False) -> float:
 
 
 def make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, *, progress=None, should_stop=None,
-                 state_map=None, fuse_euler=True):
+                 state_map=None, fuse_euler=True, matmult=None):
     """The Stepper for a problem: its terms, the wall audit, and the temperature guard
-    (``fuse_euler=False``: TSEULER even where the fused step applies, for the benchmarks' A/B)."""
+    (``fuse_euler=False``: TSEULER even where the fused step applies, for the benchmarks' A/B;
+    ``matmult``: a matmult.ProductChoice made before for the same operator, reused)."""
     walls = problem.get("walls")
     wall_coupling = wall_source = None
     if walls is not None:
@@ -119,7 +120,7 @@ def make_stepper(scene, problem, heat_capacity, ts_type, dt, comm, *, progress=N
                      + sum(max(0.0, e) for e in state.terms_J.values()))
         return abs(t_wall) + 2.0 * energy_in / min_cap + 1e-12
 
-    choice = choose_product(scene.run.matmult, problem.operator, comm, is_explicit(ts_type))
+    choice = matmult or choose_product(scene.run.matmult, problem.operator, comm, is_explicit(ts_type))
     if scene.run.matmult == "native" and choice.kind == "petsc" and is_explicit(ts_type):
         raise SceneError(f"run.matmult = 'native': {choice.reason}")
     stepper = Stepper(comm=comm, mat=problem.operator.mat, heat_capacity=heat_capacity, terms=problem.terms,

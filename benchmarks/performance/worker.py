@@ -131,11 +131,12 @@ class Case:
                 "sph": self.scene.to_dict()["sph"], "effects": [name for name, _ in self.problem.effects]}
 
 
-def make_stepper(case: Case, dt: float, fuse_euler: bool = True) -> Stepper:
+def make_stepper(case: Case, dt: float, fuse_euler: bool = True, matmult=None) -> Stepper:
     """The Stepper exactly as the solver builds it for an explicit run (simulation.make_stepper);
-    ``fuse_euler=False``: with PETSc's TSEULER step (the one other products are timed in)."""
+    ``fuse_euler=False``: with PETSc's TSEULER step (the one other products are timed in);
+    ``matmult``: another stepper's product choice, reused (not built and checked again)."""
     stepper = simulation.make_stepper(case.scene, case.problem, case.M, "euler", dt, case.comm,
-                                      fuse_euler=fuse_euler)
+                                      fuse_euler=fuse_euler, matmult=matmult)
     T = case.M.duplicate()
     T.set(0.0)
     stepper.start(T)
@@ -163,7 +164,7 @@ class Worker:
         # the solver's own step (fused_euler.py where it applies), and TSEULER, which every other
         # format is timed in ("use")
         self.solver_stepper = self.stepper = make_stepper(self.case, self.dt)
-        self.tseuler_stepper = make_stepper(self.case, self.dt, fuse_euler=False)
+        self.tseuler_stepper = make_stepper(self.case, self.dt, fuse_euler=False, matmult=self.stepper.matmult)
         self.y = self.case.mat.createVecLeft()
         # name -> what a product multiplies with (op_formats): "solver" is the explicit step's own
         # product (sphpetsc.matmult: the compiled loop, or PETSc's Mat where it falls back) in the
